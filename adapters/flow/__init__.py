@@ -1,0 +1,21 @@
+"""Flow module (FFM) adapters: ``make_flow_solver(case, network)`` picks the solver named in the case."""
+from __future__ import annotations
+
+from .base import FlowProblem, FlowSolver, channel_fluxes, face_flows, isolated_nodes  # noqa: F401
+
+
+def _freefem(network, box, **kw):
+    from .freefem import FreeFemFlow
+    return FreeFemFlow(network, box, **kw)
+
+
+def _scipy(network, box, **kw):
+    from .scipy_solver import ScipyFlow
+    return ScipyFlow(network, box, **kw)
+
+
+SOLVERS = {"freefem": _freefem, "scipy": _scipy}
+
+
+def make_flow_solver(name: str, network, box, linear_solver: str = "cg", rtol: float = 1e-12) -> FlowSolver:
+    return SOLVERS[name](network, box, linear_solver=linear_solver, rtol=rtol)

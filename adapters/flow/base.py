@@ -1,0 +1,221 @@
+"""The flow-solver interface and the discrete problem every flow solver must solve.
+
+Per triangle t of the channel network (P0 data): half-width h [m], torn flag, source s = 2 beta v* + wdot
+[m/s]. Per node (P1): old pressure p_old [Pa] and a held mask/value (dry or isolated nodes). Per box face:
+closed | pressure (value [Pa]) | flux (inflow superficial velocity u [m/s] over the face area).
+
+    int k grad p . grad v + sum_i m_i p_i v_i = - int s v + sum_i m_i p_old,i v_i + int_face q_in v
+    k = 2 h^3 / (3 mu),   m_i = sum_{t ni i} (2 h_t / (K_l dt)) A_t / 3   (lumped compressibility)
+    q_in = u A_face 2h / int_face 2h ds   (inflow per unit edge length, shared in proportion to width)
+
+Held nodes (pressure faces, marked nodes) are imposed exactly. Every implementation returns the nodal
+pressure; :func:`channel_fluxes` and :func:`face_flows` post-process it the same way for all of them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+BC_CODE = {"closed": 0, "pressure": 1, "flux": 2}
+
+
+@dataclass
+class FlowProblem:
+    h: np.ndarray                   # (n_tri,) [m]
+    source: np.ndarray              # (n_tri,) [m/s]
+    p_old: np.ndarray               # (n_nodes,) [Pa]
+    mu: float                       # [Pa s]
+    K_l: float                      # [Pa]
+    inv_dt: float                   # [1/s]; 0 = steady (no compressibility term)
+    bc_type: tuple                  # 6 words, faces x_min..z_max
+    bc_value: tuple                 # 6 floats
+    torn: np.ndarray | None = None  # (n_tri,) bool
+    held: np.ndarray | None = None  # (n_nodes,) bool, extra held nodes
+    held_value: np.ndarray | None = None
+
+    def __post_init__(self):
+        n_tri = len(self.h)
+        if self.torn is None:
+            self.torn = np.zeros(n_tri, dtype=bool)
+        if self.held is None:
+            self.held = np.zeros(len(self.p_old), dtype=bool)
+        if self.held_value is None:
+            self.held_value = np.zeros(len(self.p_old))
+        for name in ("h", "source", "p_old", "held_value"):
+            arr = np.asarray(getattr(self, name), float)
+            if not np.all(np.isfinite(arr)):
+                raise FloatingPointError(f"flow problem: non-finite values in {name}")
+            setattr(self, name, arr)
+        if np.any(self.h < 0):
+            raise ValueError("flow problem: negative channel half-width")
+
+
+class FlowSolver:
+    """Interface: ``solve(problem) -> nodal pressure``; ``close()`` ends any process it started."""
+
+    name = "abstract"
+
+    def __init__(self, network, linear_solver: str = "cg", rtol: float = 1e-12):
+        self.network = network
+        self.linear_solver = linear_solver
+        self.rtol = rtol
+
+    def solve(self, problem: FlowProblem) -> np.ndarray:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def face_areas(box) -> np.ndarray:
+    Lx, Ly, Lz = box
+    return np.array([Ly * Lz, Ly * Lz, Lx * Lz, Lx * Lz, Lx * Ly, Lx * Ly])
+
+
+def wet_mask(problem: FlowProblem) -> np.ndarray:
+    return (problem.h > 0) & ~problem.torn
+
+
+def isolated_nodes(network, problem: FlowProblem) -> np.ndarray:
+    """Nodes no wet triangle touches, and nodes of wet clusters with nothing to fix their pressure.
+
+    A cluster fixes its pressure if it has a pressure face node, a held node or (inv_dt > 0) a
+    compressibility term. Nodes returned here are held at p_a by the caller: they carry no flux.
+    """
+    from scipy.sparse.csgraph import connected_components
+    n = network.n_nodes
+    wet = wet_mask(problem)
+    tri = network.triangles[wet]
+    touched = np.zeros(n, dtype=bool)
+    touched[tri.ravel()] = True
+    out = ~touched
+    if problem.inv_dt > 0:
+        return out
+    rows = np.concatenate([tri[:, 0], tri[:, 1], tri[:, 2]])
+    cols = np.concatenate([tri[:, 1], tri[:, 2], tri[:, 0]])
+    g = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+    ncomp, lab = connected_components(g, directed=False)
+    anchored = np.zeros(ncomp, dtype=bool)
+    fixed = problem.held.copy()
+    for j, t in enumerate(problem.bc_type):
+        if t == "pressure":
+            fixed |= network.node_face[:, j]
+    anchored[np.unique(lab[fixed & touched])] = True
+    return out | (touched & ~anchored[lab])
+
+
+def gradients(network, p: np.ndarray):
+    """Tangential gradient of the P1 pressure per triangle [Pa/m] and triangle areas [m2]."""
+    x = network.points[network.triangles]          # (T, 3, 3)
+    e1, e2 = x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]
+    nrm = np.cross(e1, e2)
+    a2 = np.einsum("ij,ij->i", nrm, nrm)
+    pv = p[network.triangles]
+    d1, d2 = pv[:, 1] - pv[:, 0], pv[:, 2] - pv[:, 0]
+    # grad = (d1 * (e2 x n) ... ) / |n|^2, the gradient lying in the triangle plane
+    g = (d1[:, None] * np.cross(e2, nrm) - d2[:, None] * np.cross(e1, nrm)) / a2[:, None]
+    return g, 0.5 * np.sqrt(a2)
+
+
+def channel_fluxes(network, problem: FlowProblem, p: np.ndarray, n_channels: int):
+    """Per-channel flow rate [m3/s]: int |q| dA / sqrt(A_channel), q = -(2h^3/3mu) grad p.
+
+    This is the magnitude plotted as 'plates' in Fig. 3; it is normalised by the caller.
+    """
+    g, area = gradients(network, p)
+    k = np.where(wet_mask(problem), 2 * problem.h ** 3 / (3 * problem.mu), 0.0)
+    qmag = k * np.linalg.norm(g, axis=1)
+    num = np.bincount(network.tri_channel, weights=qmag * area, minlength=n_channels)
+    a_ch = np.bincount(network.tri_channel, weights=area, minlength=n_channels)
+    return num / np.sqrt(np.maximum(a_ch, 1e-300))
+
+
+def stiffness(network, k_tri: np.ndarray) -> sp.csr_matrix:
+    """P1 stiffness of the surface network: K_ij = sum_t k_t/(4 A_t) d_i . d_j, d_i the edge opposite i."""
+    x = network.points[network.triangles]
+    d = np.stack([x[:, 2] - x[:, 1], x[:, 0] - x[:, 2], x[:, 1] - x[:, 0]], axis=1)  # (T,3,3)
+    area = 0.5 * np.linalg.norm(np.cross(d[:, 0], d[:, 1]), axis=1)
+    ke = np.einsum("tid,tjd->tij", d, d) * (k_tri / (4 * area))[:, None, None]
+    tri = network.triangles
+    rows = np.repeat(tri, 3, axis=1).ravel()
+    cols = np.tile(tri, (1, 3)).ravel()
+    n = network.n_nodes
+    return sp.csr_matrix((ke.ravel(), (rows, cols)), shape=(n, n))
+
+
+def face_flows(network, problem: FlowProblem, p: np.ndarray, box) -> np.ndarray:
+    """Net outflow [m3/s] through each of the six faces, from the residual of the assembled system.
+
+    For held nodes on a face the reaction r = K p + M (p - p_old) + b_s is the outflow there; for flux
+    faces it is the imposed inflow with a minus sign. Their sum is the total volume change rate.
+    """
+    wet = wet_mask(problem)
+    k = np.where(wet, 2 * problem.h ** 3 / (3 * problem.mu), 0.0)
+    K = stiffness(network, k)
+    area = network.tri_area()
+    tri = network.triangles
+    n = network.n_nodes
+    src = np.bincount(tri.ravel(), weights=np.repeat(np.where(wet, problem.source, 0) * area / 3, 3),
+                      minlength=n)
+    m = np.bincount(tri.ravel(), weights=np.repeat(np.where(wet, 2 * problem.h, 0) * area / 3, 3),
+                    minlength=n) * problem.inv_dt / problem.K_l
+    r = K @ p + m * (p - problem.p_old) + src
+    out = np.zeros(6)
+    qin = inflow_vector(network, problem, box)
+    for j, t in enumerate(problem.bc_type):
+        on = network.node_face[:, j]
+        if t == "pressure":
+            out[j] = -r[on].sum()
+        elif t == "flux":
+            out[j] = -qin[j].sum()
+    return out
+
+
+def inflow_vector(network, problem: FlowProblem, box) -> list:
+    """Per flux face j, the nodal load int_face q_in v (zero arrays for other faces)."""
+    n = network.n_nodes
+    loads = []
+    fa = face_areas(box)
+    wet = wet_mask(problem)
+    # the triangle owning each boundary edge: the one with nodes 1, 2 equal to the edge
+    e = network.edges
+    length = np.linalg.norm(network.points[e[:, 1]] - network.points[e[:, 0]], axis=1)
+    tri_of_edge = _edge_owner(network)
+    w = np.where(wet[tri_of_edge], 2 * problem.h[tri_of_edge], 0.0)
+    for j, t in enumerate(problem.bc_type):
+        load = np.zeros(n)
+        if t == "flux":
+            sel = network.edge_label == j + 1
+            wet_len = (w[sel] * length[sel]).sum()
+            if wet_len > 0:
+                q = problem.bc_value[j] * fa[j] / wet_len
+                contrib = q * w[sel] * length[sel] / 2
+                np.add.at(load, e[sel, 0], contrib)
+                np.add.at(load, e[sel, 1], contrib)
+        loads.append(load)
+    return loads
+
+
+def _edge_owner(network) -> np.ndarray:
+    """Index of the (single) network triangle that has each boundary edge."""
+    cache = getattr(network, "_edge_owner_cache", None)
+    if cache is not None:
+        return cache
+    tri = network.triangles
+    key = {}
+    for r in range(3):
+        a, b = tri[:, (r + 1) % 3], tri[:, (r + 2) % 3]
+        for t, pair in enumerate(zip(np.minimum(a, b).tolist(), np.maximum(a, b).tolist())):
+            key.setdefault(pair, t)
+    e = np.sort(network.edges, axis=1)
+    owner = np.array([key[(a, b)] for a, b in e.tolist()], dtype=np.int64)
+    network._edge_owner_cache = owner
+    return owner

@@ -1,0 +1,83 @@
+"""Case files: defaults + overlay + overrides, validated before anything starts."""
+import subprocess
+import sys
+
+import pytest
+
+from workflow.config import CASES_DIR, CaseError, build_case, load_case, load_schema
+from workflow.run import check_scene_effects
+
+
+def test_defaults_hold_every_key_with_doc():
+    schema = load_schema()
+    for section, fields in schema.items():
+        for name, f in fields.items():
+            assert f.doc, f"{section}.{name} has no description"
+            assert f.check(f.default) == f.default
+
+
+@pytest.mark.parametrize("path", sorted(p for p in CASES_DIR.glob("*.toml") if p.stem != "defaults"))
+def test_every_case_file_validates(path):
+    case = load_case(path)
+    check_scene_effects(case)
+    assert case.name == path.stem
+
+
+@pytest.mark.parametrize("values, words", [
+    ({"geometry": {"n_grain": 10}}, ["unknown key geometry.n_grain", "n_grains"]),
+    ({"geometri": {"n_grains": 10}}, ["unknown section [geometri]"]),
+    ({"geometry": {"n_grains": "ten"}}, ["geometry.n_grains = 'ten'", "integer"]),
+    ({"geometry": {"n_grains": 1}}, ["geometry.n_grains = 1", ">= 2"]),
+    ({"solidification": {"target_gs": 1.0}}, ["solidification.target_gs = 1.0", "< 1"]),
+    ({"solidification": {"target_gs": 0.0}}, ["solidification.target_gs = 0.0", "> 0"]),
+    ({"material": {"mu_l": 0.0}}, ["material.mu_l = 0.0", "> 0"]),
+    ({"material": {"mu_l": -1e-3}}, ["material.mu_l = -0.001", "> 0"]),
+    ({"flow": {"solver": "fluent"}}, ["flow.solver = 'fluent'", "'freefem', 'scipy'"]),
+    ({"geometry": {"box": [1e-3, 1e-3]}}, ["geometry.box", "3 entries"]),
+    ({"geometry": {"box": [1e-3, -1e-3, 1e-3]}}, ["geometry.box", "> 0"]),
+    ({"effects": {"flow": 1}}, ["effects.flow = 1", "true or false"]),
+])
+def test_bad_values_name_key_value_and_range(values, words):
+    with pytest.raises(CaseError) as err:
+        build_case(values)
+    msg = str(err.value)
+    assert "\n" not in msg
+    for w in words:
+        assert w in msg
+
+
+def test_overrides_are_validated_the_same_way():
+    case = build_case({}, ["geometry.n_grains=12", "flow.solver=scipy", "geometry.box=[1e-4,2e-4,3e-4]"])
+    assert case["geometry"]["n_grains"] == 12 and case["flow"]["solver"] == "scipy"
+    assert case["geometry"]["box"] == [1e-4, 2e-4, 3e-4]
+    with pytest.raises(CaseError, match="solidification.target_gs = 1.5"):
+        build_case({}, ["solidification.target_gs=1.5"])
+    with pytest.raises(CaseError, match="expected section.key=value"):
+        build_case({}, ["n_grains"])
+
+
+def test_integers_widen_to_floats_but_nothing_is_clamped():
+    case = build_case({"material": {"E": 10000000000}})
+    assert isinstance(case["material"]["E"], float)
+    with pytest.raises(CaseError):
+        build_case({"material": {"nu": 0.5}})
+
+
+def test_scene_needs_its_effects():
+    case = load_case("smoke", ["effects.flow=false"])
+    with pytest.raises(CaseError, match="effects.flow = false: scene.kind = 'permeability' needs"):
+        check_scene_effects(case)
+
+
+def test_command_line_reports_one_line_and_exit_code_2(tmp_results):
+    bad = tmp_results / "bad.toml"
+    bad.write_text("[solidification]\ntarget_gs = 1.2\n")
+    r = subprocess.run([sys.executable, "-m", "workflow", "run", str(bad)], capture_output=True, text=True,
+                       cwd=CASES_DIR.parent)
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0
+    assert "solidification.target_gs = 1.2: out of range, allowed number > 0 and < 1" in r.stderr
+    assert not (tmp_results / "results").exists()
+    r = subprocess.run([sys.executable, "-m", "workflow", "check", "smoke", "--set", "geometry.seed=-1"],
+                       capture_output=True, text=True, cwd=CASES_DIR.parent)
+    assert r.returncode == 2 and "geometry.seed = -1" in r.stderr

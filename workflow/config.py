@@ -1,0 +1,217 @@
+"""Case files: one source of truth for every parameter.
+
+``cases/defaults.toml`` declares every key as an inline table ``{default, unit, doc, bounds}``;
+``cases/<name>.toml`` overlays plain values; ``key=value`` overrides (``SET=`` in make) come last.
+Everything is validated before any solver starts: an unknown key, a wrong type or a value outside its
+bounds raises :class:`CaseError` whose message names the key, the value and what is allowed.
+Nothing is clamped.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+CASES_DIR = Path(__file__).resolve().parent.parent / "cases"
+DEFAULTS_FILE = CASES_DIR / "defaults.toml"
+_SPEC_KEYS = {"default", "unit", "doc", "min", "max", "gt", "lt", "choices", "len"}
+
+
+class CaseError(ValueError):
+    """A case file or override that cannot run; the message is one line for the user."""
+
+
+@dataclass(frozen=True)
+class Field:
+    section: str
+    name: str
+    default: Any
+    unit: str = ""
+    doc: str = ""
+    min: float | None = None
+    max: float | None = None
+    gt: float | None = None
+    lt: float | None = None
+    choices: tuple | None = None
+    length: int | None = None
+
+    @property
+    def key(self) -> str:
+        return f"{self.section}.{self.name}"
+
+    def allowed(self) -> str:
+        parts = []
+        if self.choices is not None:
+            parts.append("one of " + ", ".join(repr(c) for c in self.choices))
+        if self.gt is not None:
+            parts.append(f"> {self.gt:g}")
+        if self.min is not None:
+            parts.append(f">= {self.min:g}")
+        if self.lt is not None:
+            parts.append(f"< {self.lt:g}")
+        if self.max is not None:
+            parts.append(f"<= {self.max:g}")
+        kind = _kind(self.default)
+        text = " and ".join(parts)
+        return f"{kind}{' ' + text if text else ''}"
+
+    def check(self, value: Any) -> Any:
+        """Return the value (ints widened to floats where a float is declared) or raise CaseError."""
+        where = f"{self.key} = {value!r}"
+        if isinstance(self.default, list):
+            if not isinstance(value, list):
+                raise CaseError(f"{where}: expected a list of {self.allowed()}")
+            if self.length is not None and len(value) != self.length:
+                raise CaseError(f"{where}: expected {self.length} entries, got {len(value)}")
+            elem = self.default[0] if self.default else (0.0 if self.choices is None else "")
+            return [self._scalar(v, elem, where) for v in value]
+        return self._scalar(value, self.default, where)
+
+    def _scalar(self, value: Any, like: Any, where: str) -> Any:
+        if isinstance(like, bool):
+            if not isinstance(value, bool):
+                raise CaseError(f"{where}: expected true or false")
+        elif isinstance(like, int):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise CaseError(f"{where}: expected an integer {self.allowed()}")
+        elif isinstance(like, float):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise CaseError(f"{where}: expected a number {self.allowed()}")
+            value = float(value)
+            if not math.isfinite(value):
+                raise CaseError(f"{where}: expected a finite number {self.allowed()}")
+        elif isinstance(like, str):
+            if not isinstance(value, str):
+                raise CaseError(f"{where}: expected a string {self.allowed()}")
+        if self.choices is not None and value not in self.choices:
+            raise CaseError(f"{where}: allowed values are {', '.join(repr(c) for c in self.choices)}")
+        if not isinstance(value, (bool, str)):
+            bad = ((self.gt is not None and not value > self.gt)
+                   or (self.lt is not None and not value < self.lt)
+                   or (self.min is not None and not value >= self.min)
+                   or (self.max is not None and not value <= self.max))
+            if bad:
+                raise CaseError(f"{where}: out of range, allowed {self.allowed()}")
+        return value
+
+
+def _kind(v: Any) -> str:
+    if isinstance(v, bool):
+        return "boolean"
+    if isinstance(v, int):
+        return "integer"
+    if isinstance(v, float):
+        return "number"
+    if isinstance(v, str):
+        return "string"
+    if isinstance(v, list):
+        return "list"
+    return type(v).__name__
+
+
+def load_schema(path: Path = DEFAULTS_FILE) -> dict[str, dict[str, Field]]:
+    raw = tomllib.loads(path.read_text())
+    schema: dict[str, dict[str, Field]] = {}
+    for section, fields in raw.items():
+        schema[section] = {}
+        for name, spec in fields.items():
+            extra = set(spec) - _SPEC_KEYS
+            if extra or "default" not in spec:
+                raise CaseError(f"defaults.toml: {section}.{name} has a malformed spec {spec!r}")
+            schema[section][name] = Field(
+                section, name, spec["default"], spec.get("unit", ""), spec.get("doc", ""),
+                spec.get("min"), spec.get("max"), spec.get("gt"), spec.get("lt"),
+                tuple(spec["choices"]) if "choices" in spec else None, spec.get("len"))
+    return schema
+
+
+class Case(dict):
+    """Validated parameters: ``case["flow"]["solver"]``; ``case.name`` is the case file's stem."""
+
+    name: str = "case"
+
+    def get_key(self, dotted: str) -> Any:
+        section, name = dotted.split(".", 1)
+        return self[section][name]
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``section.key=value`` with a TOML value; a bare word is taken as a string."""
+    if "=" not in text:
+        raise CaseError(f"override {text!r}: expected section.key=value")
+    key, value = text.split("=", 1)
+    key = key.strip()
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()
+    return key, parsed
+
+
+def build_case(values: dict, overrides: list[str] | tuple = (), name: str = "case",
+               schema: dict | None = None) -> Case:
+    schema = schema or load_schema()
+    merged: dict[str, dict[str, Any]] = {s: {} for s in schema}
+    layers = [values]
+    for text in overrides:
+        key, value = parse_override(text)
+        if "." not in key:
+            raise CaseError(f"override {key!r}: expected section.key, sections are {', '.join(schema)}")
+        section, field = key.split(".", 1)
+        layers.append({section: {field: value}})
+    for layer in layers:
+        for section, fields in layer.items():
+            if section not in schema:
+                raise CaseError(f"unknown section [{section}]: allowed sections are {', '.join(schema)}")
+            if not isinstance(fields, dict):
+                raise CaseError(f"[{section}] must be a table of keys")
+            for field, value in fields.items():
+                if field not in schema[section]:
+                    raise CaseError(f"unknown key {section}.{field}: allowed keys in [{section}] are "
+                                    f"{', '.join(schema[section])}")
+                merged[section][field] = schema[section][field].check(value)
+    case = Case()
+    for section, fields in schema.items():
+        case[section] = {n: copy.deepcopy(merged[section].get(n, f.default)) for n, f in fields.items()}
+    case.name = name
+    _check_consistency(case)
+    return case
+
+
+def _check_consistency(case: Case) -> None:
+    mat = case["material"]
+    if not mat["T_eut"] < mat["T_m"] + mat["m_l"] * mat["C0"]:
+        raise CaseError(f"material.T_eut = {mat['T_eut']!r}: must lie below the liquidus temperature "
+                        f"T_m + m_l*C0 = {mat['T_m'] + mat['m_l'] * mat['C0']:g} K")
+    if not mat["C_eut"] > mat["C0"]:
+        raise CaseError(f"material.C_eut = {mat['C_eut']!r}: must exceed C0 = {mat['C0']!r}")
+    kind = case["scene"]["kind"]
+    if kind == "permeability":
+        faces = [f for f in FACES if case["flow"][f"bc_{f}"] == "pressure"]
+        fluxes = [f for f in FACES if case["flow"][f"bc_{f}"] == "flux"]
+        if not faces or not fluxes:
+            raise CaseError("scene.kind = 'permeability': needs one face with flow.bc_* = 'pressure' and one "
+                            "with 'flux'")
+        if case["flow"]["bc_" + case["flow"]["flux_face"]] != "flux":
+            raise CaseError(f"flow.flux_face = {case['flow']['flux_face']!r}: that face must have "
+                            f"flow.bc_{case['flow']['flux_face']} = 'flux'")
+
+
+FACES = ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max")
+
+
+def load_case(name_or_path: str | Path, overrides: list[str] | tuple = ()) -> Case:
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = CASES_DIR / f"{name_or_path}.toml"
+    if not path.is_file():
+        known = sorted(p.stem for p in CASES_DIR.glob("*.toml") if p.stem != "defaults")
+        raise CaseError(f"case {str(name_or_path)!r} not found: known cases are {', '.join(known)}")
+    try:
+        values = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise CaseError(f"{path.name}: not valid TOML ({exc})") from None
+    return build_case(values, overrides, name=path.stem)

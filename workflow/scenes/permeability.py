@@ -1,0 +1,120 @@
+"""Permeability scene (paper section 3, eqs. 7-8; Figs. 3-4): steady Darcy flow through the RVE.
+
+Pressure p0 on one face, an imposed superficial velocity q through the opposite one (flow.flux_face),
+other faces closed; no compressibility, no solidification, no mechanics. Darcy:
+    K = q mu L / (p1 - p0)            [m2],   p1 = width-weighted mean pressure on the flux face
+compared with Carman-Kozeny  K S_s^2 = (1 - g_s)^3 / 5.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from adapters.flow import FlowProblem, channel_fluxes, face_flows, isolated_nodes
+from adapters.flow.base import _edge_owner
+
+from ..config import FACES
+from ..output import plot_network, write_network_xdmf
+
+
+def problem_of(case, ms) -> FlowProblem:
+    net = ms.network
+    f = case["flow"]
+    h = ms.channels.half_width[net.tri_channel]
+    prob = FlowProblem(h=h, source=np.zeros(len(h)), p_old=np.zeros(net.n_nodes), mu=case["material"]["mu_l"],
+                       K_l=case["material"]["K_l"], inv_dt=0.0,
+                       bc_type=tuple(f[f"bc_{x}"] for x in FACES), bc_value=tuple(f[f"value_{x}"] for x in FACES))
+    held = isolated_nodes(net, prob)
+    prob.held = held
+    prob.held_value = np.full(net.n_nodes, case["material"]["p_a"])
+    return prob
+
+
+def face_mean_pressure(net, prob, p, face: int) -> float:
+    sel = net.edge_label == face + 1
+    e = net.edges[sel]
+    tri = _edge_owner(net)[sel]
+    w = np.where(~prob.torn[tri], 2 * prob.h[tri], 0.0) * np.linalg.norm(
+        net.points[e[:, 1]] - net.points[e[:, 0]], axis=1)
+    pe = 0.5 * (p[e[:, 0]] + p[e[:, 1]])
+    return float((w * pe).sum() / w.sum())
+
+
+def run(ctx) -> dict:
+    case, ms, out = ctx.case, ctx.ms, ctx.out
+    net = ms.network
+    prob = problem_of(case, ms)
+    solver = ctx.modules.flow()
+    p = solver.solve(prob)
+    f = case["flow"]
+    jq = FACES.index(f["flux_face"])
+    jp = next(j for j, t in enumerate(prob.bc_type) if t == "pressure")
+    q = f[f"value_{f['flux_face']}"]
+    p0 = prob.bc_value[jp]
+    p1 = face_mean_pressure(net, prob, p, jq)
+    L = case["geometry"]["box"][jq // 2]
+    K = q * case["material"]["mu_l"] * L / (p1 - p0)
+    gs = ms.solid.gs
+    Ss = ms.channels.Ss
+    flows = face_flows(net, prob, p, case["geometry"]["box"])
+    n_ch = len(ms.channels.half_width)
+    qch = channel_fluxes(net, prob, p, n_ch)
+    total = abs(flows[jq])
+    qnorm = qch / total
+    np.save(out / "channel_flow_normalised.npy", qnorm)
+    write_network_xdmf(out / "pressure.xdmf", net,
+                       {"half_width_m": prob.h, "channel_flow_normalised": qnorm[net.tri_channel]},
+                       {"pressure_Pa": p})
+    if case["output"]["png"]:
+        plot_network(out / "pressure.png", net, case["geometry"]["box"], p[net.triangles].mean(axis=1),
+                     "pressure [Pa]", f"Liquid pressure, gs = {gs:.2f}, q = {q * 1e6:g} um/s", cmap="coolwarm")
+        _plot_plates(out / "flow_plates.png", ms, qnorm, case["geometry"]["box"], gs)
+    return {
+        "permeability_m2": float(K),
+        "KSs2": float(K * Ss ** 2),
+        "carman_kozeny": float((1 - gs) ** 3 / 5),
+        "KSs2_over_carman_kozeny": float(K * Ss ** 2 / ((1 - gs) ** 3 / 5)),
+        "p0_Pa": float(p0),
+        "p1_Pa": float(p1),
+        "max_pressure_drop_Pa": float(np.max(p) - p0),
+        "inflow_m3_per_s": float(-flows[jq]),
+        "outflow_m3_per_s": float(flows[jp]),
+        "mass_balance_rel": float(abs(flows.sum()) / total),
+        "held_nodes": int(prob.held.sum()),
+        "flow_solver": case["flow"]["solver"],
+    }
+
+
+def _plot_plates(path, ms, qnorm, box, gs):
+    """Fig. 3 style: each channel drawn as a line whose width follows its normalised flow."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+    t = ms.tess
+    c = t.facet_centroid[ms.channels.facet] * 1e6
+    nrm = t.facet_normal[ms.channels.facet]
+    # a short segment across each channel, along the in-plane direction most aligned with z
+    ez = np.array([0.0, 0.0, 1.0])
+    d = ez - nrm * (nrm @ ez)[:, None]
+    bad = np.linalg.norm(d, axis=1) < 1e-6
+    d[bad] = np.array([1.0, 0, 0])
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    half = 0.25 * np.sqrt(t.facet_area[ms.channels.facet])[:, None] * 1e6
+    seg = np.stack([c - d * half, c + d * half], axis=1)
+    w = qnorm / max(qnorm.max(), 1e-300)
+    keep = w > 0.02
+    fig = plt.figure(figsize=(7, 6.5))
+    ax = fig.add_subplot(projection="3d")
+    ax.add_collection3d(Line3DCollection(seg[keep], linewidths=0.3 + 4.0 * w[keep],
+                                         colors=plt.cm.plasma(w[keep])))
+    ax.set_xlim(0, box[0] * 1e6)
+    ax.set_ylim(0, box[1] * 1e6)
+    ax.set_zlim(0, box[2] * 1e6)
+    ax.set_xlabel("x [um]")
+    ax.set_ylabel("y [um]")
+    ax.set_zlabel("z [um]")
+    ax.set_title(f"Channel flow / max (width), gs = {gs:.2f}; {keep.sum()} of {len(w)} channels > 2%")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
