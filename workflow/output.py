@@ -104,10 +104,11 @@ def plot_network(path: Path, net, box, values, label: str, title: str, max_trian
     tri = net.points[net.triangles]
     keep = np.ones(len(tri), dtype=bool)
     note = ""
-    if len(tri) > max_triangles:   # draw the back half so the picture stays readable
-        cz = tri[:, :, 2].mean(axis=1)
-        keep = cz > box[2] * 0.5
-        note = " (z > Lz/2)"
+    if len(tri) > max_triangles:   # draw the channels cut by the three visible faces only
+        on = net.node_face[:, [1, 2, 5]].any(axis=1)      # x = Lx, y = 0, z = Lz
+        ch = np.unique(net.tri_channel[on[net.triangles].any(axis=1)])
+        keep = np.isin(net.tri_channel, ch)
+        note = " (channels cut by x = Lx, y = 0, z = Lz)"
     fig = plt.figure(figsize=(7.5, 6.5))
     ax = fig.add_subplot(projection="3d")
     v = values[keep]

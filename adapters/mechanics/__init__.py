@@ -1,0 +1,25 @@
+"""Deformation module (SDM) adapters: ``make_mechanics_solver(case, ms)`` picks the solver of the case.
+
+Time step and mass scaling: an increment of ``mechanics.strain_increment`` lasts
+dt_inc = strain_increment / strain_rate and is made of ``mechanics.steps_per_increment`` DEM steps.
+"""
+from __future__ import annotations
+
+from .base import MechanicsSolver, MechScene, MechState, build_scene  # noqa: F401
+
+
+def increment_time(case) -> float:
+    m = case["mechanics"]
+    return m["strain_increment"] / m["strain_rate"]
+
+
+def make_mechanics_solver(case, ms) -> MechanicsSolver:
+    m = case["mechanics"]
+    scene = build_scene(case, ms)
+    if m["solver"] == "yade":
+        from .yade import YadeMechanics
+        dt_step = increment_time(case) / m["steps_per_increment"]
+        h_min = m["h_min_fraction"] * float(ms.channels.half_width.mean())
+        return YadeMechanics(scene, case["material"], {"viscoplasticity": case["effects"]["viscoplasticity"]},
+                             dt_step, m["damping"], m["mass_factor"], h_min)
+    raise KeyError(m["solver"])

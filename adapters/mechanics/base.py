@@ -1,0 +1,118 @@
+"""The mechanics-solver interface and the scene description every mechanics solver receives.
+
+A scene is built from the microstructure and the case: per grain its nucleus, volume, blocked degrees
+of freedom (rollers) and imposed velocity (the pulled face); per channel its grain pair, facet area,
+unit normal (grain a -> b), centroid and initial half-width. Supports per box face
+(``mechanics.bc_<face>``): ``roller`` blocks the face-normal displacement of the grains that have a
+facet on that face and their rotations about the in-plane axes (a symmetry plane), ``pulled`` imposes strain_rate * L along the face normal on them, ``free`` nothing.
+
+Every solver advances one increment under given channel pressures and returns a :class:`MechState`:
+per-channel full width w = max(0, 2 h0 + (u_b - u_a) . n) [m], contact forces, face reactions [N].
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+FACES = ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max")
+
+
+@dataclass
+class MechScene:
+    pos: np.ndarray        # (N, 3) [m]
+    vol: np.ndarray        # (N,) [m3]
+    pairs: np.ndarray      # (C, 2)
+    area: np.ndarray       # (C,) [m2]
+    normal: np.ndarray     # (C, 3)
+    centroid: np.ndarray   # (C, 3) [m]
+    h0: np.ndarray         # (C,) [m]
+    blocked: np.ndarray    # (N, 3) bool, translations
+    blocked_rot: np.ndarray  # (N, 3) bool, rotations
+    vimp: np.ndarray       # (N, 3) [m/s]
+    on_face: np.ndarray    # (N, 6) bool: grain has a facet on that box face
+    box: np.ndarray        # (3,) [m]
+    pulled_face: int       # index into FACES, or -1
+
+
+def build_scene(case, ms) -> MechScene:
+    t = ms.tess
+    n = t.n_grains
+    face = t.boundary_face()
+    on_face = np.zeros((n, 6), dtype=bool)
+    bnd = np.nonzero(face >= 0)[0]
+    on_face[t.facet_grains[bnd, 0], face[bnd]] = True
+    mech = case["mechanics"]
+    blocked = np.zeros((n, 3), dtype=bool)
+    blocked_rot = np.zeros((n, 3), dtype=bool)
+    vimp = np.zeros((n, 3))
+    pulled = -1
+    box = np.asarray(case["geometry"]["box"], float)
+    for j, name in enumerate(FACES):
+        kind = mech[f"bc_{name}"]
+        ax = j // 2
+        if kind in ("roller", "pulled"):
+            # a symmetry plane: no normal displacement, no rotation about the in-plane axes
+            blocked[on_face[:, j], ax] = True
+            for other in range(3):
+                if other != ax:
+                    blocked_rot[on_face[:, j], other] = True
+        if kind == "pulled":
+            sign = 1.0 if j % 2 == 1 else -1.0
+            vimp[on_face[:, j], ax] = sign * mech["strain_rate"] * box[ax]
+            pulled = j
+    ch = ms.channels
+    f = ch.facet
+    return MechScene(pos=t.nuclei.copy(), vol=t.grain_volume.copy(), pairs=t.facet_grains[f].copy(),
+                     area=t.facet_area[f].copy(), normal=t.facet_normal[f].copy(), centroid=t.facet_centroid[f].copy(),
+                     h0=ch.half_width.copy(), blocked=blocked, blocked_rot=blocked_rot, vimp=vimp, on_face=on_face, box=box, pulled_face=pulled)
+
+
+@dataclass
+class MechState:
+    width: np.ndarray          # (C,) full channel width [m]
+    normal_force: np.ndarray   # (C,) contact force [N]
+    shear_force: np.ndarray    # (C,) [N]
+    overlap: np.ndarray        # (C,) interpenetration beyond closure [m]
+    grain_force: np.ndarray    # (N, 3) total force on each grain [N]
+    positions: np.ndarray      # (N, 3) [m]
+    kinetic_max: float         # [J] largest fluctuating kinetic energy sampled in the increment
+    elastic: float             # [J]
+    time: float                # [s]
+
+    def reaction(self, scene: MechScene, face: int) -> float:
+        """Force the support of ``face`` exerts along its outward normal [N] (tension positive)."""
+        ax = face // 2
+        sign = 1.0 if face % 2 == 1 else -1.0
+        sel = scene.on_face[:, face] & scene.blocked[:, ax]
+        return float(-sign * self.grain_force[sel, ax].sum())
+
+    def stress(self, scene: MechScene, face: int) -> float:
+        """Normal stress on ``face`` from its support reaction [Pa], tension positive."""
+        ax = face // 2
+        others = [a for a in range(3) if a != ax]
+        return self.reaction(scene, face) / (scene.box[others[0]] * scene.box[others[1]])
+
+
+class MechanicsSolver:
+    """Interface: advance(p_rel, torn, dt) -> MechState; save(); restore(); close()."""
+
+    name = "abstract"
+
+    def advance(self, p_rel: np.ndarray, torn: np.ndarray, dt: float, relax: bool = True) -> MechState:
+        raise NotImplementedError  # pragma: no cover
+
+    def save(self) -> None:
+        raise NotImplementedError  # pragma: no cover
+
+    def restore(self) -> None:
+        raise NotImplementedError  # pragma: no cover
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

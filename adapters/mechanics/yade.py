@@ -1,0 +1,82 @@
+"""YADE mechanics solver: one persistent YADE process running yade_scripts/grains_server.py.
+
+YADE is imported by Debian's /usr/bin/python3 directly from its library tree, not through the
+``yade`` launcher, so the launcher's TCP Python prompt (port 9000) and XMLRPC server (21000) are never
+started; the only channel is a pair of named pipes in a private directory.
+"""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from .. import wire
+from ..process import SolverDied, SolverProcess
+from .base import MechanicsSolver, MechScene, MechState
+
+SERVER = Path(__file__).resolve().parents[2] / "yade_scripts" / "grains_server.py"
+YADE_PY = "/usr/bin/python3"
+YADE_LIB = Path("/usr/lib/x86_64-linux-gnu/yade-double/py")
+
+
+class YadeMechanics(MechanicsSolver):
+    name = "yade"
+
+    def __init__(self, scene: MechScene, material: dict, mech: dict, dt_step: float, damping: float,
+                 mass_factor: float, h_min: float):
+        if not YADE_LIB.is_dir() or shutil.which(YADE_PY) is None:
+            raise SolverDied("YADE is not installed (Debian package yade): run `make setup`")
+        self.scene = scene
+        self.dt_step = dt_step
+        self.viscoplastic = bool(mech.get("viscoplasticity", True))
+        self.proc = SolverProcess("YADE", lambda p: [YADE_PY, str(SERVER), "--in", str(p.to_child),
+                                                     "--out", str(p.from_child)], cwd=SERVER.parent)
+        self.proc.open_pipes(child_reads_first=True)
+        params = np.array([material["E"], material["nu"], material["E_c"], material["k_s"], material["n"],
+                           material["m"], h_min, dt_step, damping, mass_factor, material["rho_s"]])
+        s = scene
+        out = self._call("setup", [s.pos, s.vol, s.pairs.astype(np.int64), s.area, s.normal, s.centroid, s.h0,
+                                   s.blocked, s.blocked_rot, s.vimp, params])
+        self.n_grains, self.n_channels, _, self.mean_mass = out[0]
+
+    def _call(self, word, arrays=()):
+        for a in arrays:
+            if np.asarray(a).dtype.kind == "f" and not np.all(np.isfinite(a)):
+                raise FloatingPointError(f"YADE request {word!r}: non-finite input")
+        self.proc.write(wire.pack(word, arrays))
+        reply, arrs = wire.read_message(self.proc.read)
+        if reply == "error":
+            text = bytes(arrs[0].astype(np.uint8)).decode(errors="replace")
+            raise SolverDied(f"YADE reported an error in {word!r}: {text}")
+        return arrs
+
+    def advance(self, p_rel, torn, dt, relax=True) -> MechState:
+        n_steps = max(1, int(round(dt / self.dt_step)))
+        relax_dt = dt if (relax and self.viscoplastic) else 0.0
+        out = self._call("advance", [np.asarray(p_rel, float), np.asarray(torn, bool),
+                                     np.array([n_steps, relax_dt, 10.0])])
+        width, fn, fs, overlap, F, x, misc = out
+        st = MechState(width, fn, fs, overlap, F, x, float(misc[0]), float(misc[1]), float(misc[2]))
+        for name in ("width", "grain_force"):
+            if not np.all(np.isfinite(getattr(st, name))):
+                raise FloatingPointError(f"YADE returned non-finite {name}: the DEM step is unstable")
+        return st
+
+    def save(self):
+        self._call("save")
+
+    def restore(self):
+        self._call("restore")
+
+    def close(self):
+        proc = getattr(self, "proc", None)
+        if proc is None:
+            return
+        try:
+            if proc.proc.poll() is None and proc.wfd is not None:
+                self._call("quit")
+        except (SolverDied, OSError, EOFError):
+            pass
+        proc.close()
+        self.proc = None

@@ -1,0 +1,307 @@
+"""YADE scene server of the semi-solid deformation module (lumped grain model).
+
+Run by the mechanics adapter with Debian's python3 (YADE's own interpreter); it never opens a port:
+requests come over a named pipe (``--in``) and answers go back over another (``--out``), framed by
+adapters/wire.py (binary arrays, no pickling).
+
+Discrete model (docs/deformation.md gives the equations in full):
+- grain i: one rigid body (a clump of two coincident spheres, centre at its nucleus), mass scaled.
+- channel c between grains a, b (facet area A, half-width h0, nuclei distance d):
+  * normal member (JCFpm, non-cohesive): F_n = k_n max(0, delta - 2 h0 - delta_vp), k_n = E A / d,
+    delta = closure of the nuclei distance; no tension, hard contact once the gap 2 h0 has closed;
+  * shear member (CohFrict with k_n = 0): F_s = k_s u_s, k_s = E_c A / (2 max(h0, h_min)), zero once torn;
+  * liquid pressure: F = -(p - p_a) A n on a and +(p - p_a) A n on b (n from a to b), with its moment
+    about each nucleus from the facet centroid;
+  * Ludwik relaxation of a compressed contact over an increment dt (n = 0):
+    d(delta_e)/dt = -d (k_n delta_e / (A k_s))^(1/m), integrated exactly, delta_vp += the relaxed part.
+- supports: blocked degrees of freedom per grain (rollers), imposed velocities on the pulled grains.
+"""
+import argparse
+import os
+import struct
+import sys
+
+sys.path.insert(0, "/usr/lib/x86_64-linux-gnu/yade-double/py")
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+import numpy as np  # noqa: E402
+
+from adapters import wire  # noqa: E402
+
+
+def read_exact(fd, n):
+    chunks, left = [], n
+    while left:
+        c = os.read(fd, left)
+        if not c:
+            raise EOFError
+        chunks.append(c)
+        left -= len(c)
+    return b"".join(chunks)
+
+
+class Scene:
+    def __init__(self):
+        import yade
+        from yade import utils
+        from yade import wrapper as W
+        self.yade, self.utils, self.W = yade, utils, W
+        self.O = yade.Omega()
+
+    # ---- set-up ---------------------------------------------------------------------------------
+    def setup(self, pos, vol, pairs, area, normal, centroid, h0, blocked, blocked_rot, vimp, params):
+        W, O, utils = self.W, self.O, self.utils
+        from yade.minieigenHP import Vector3
+        self.V3 = Vector3
+        E, nu, Ec, ks_lud, n_lud, m_lud, hmin, dt, damping, mass_factor, rho = params[:11]
+        self.E, self.Ec, self.k_lud, self.m_lud, self.hmin = E, Ec, ks_lud, m_lud, hmin
+        O.reset()
+        jm = O.materials.append(W.JCFpmMat(young=E, poisson=nu, frictionAngle=0.0, density=rho))
+        cm = O.materials.append(W.CohFrictMat(young=E, poisson=nu, frictionAngle=0.0, density=rho,
+                                              isCohesive=True, normalCohesion=1e30, shearCohesion=1e30,
+                                              momentRotationLaw=False, fragile=False))
+        N = len(pos)
+        self.N = N
+        self.pairs = pairs.astype(int)
+        C = len(pairs)
+        d = np.linalg.norm(pos[self.pairs[:, 1]] - pos[self.pairs[:, 0]], axis=1)
+        reach = np.zeros(N)
+        np.maximum.at(reach, self.pairs[:, 0], d)
+        np.maximum.at(reach, self.pairs[:, 1], d)
+        R = 1.5 * np.maximum(reach, 1e-12)      # members overlap generously: the geometry always exists
+        self.clump, self.mem_n, self.mem_s = [], [], []
+        for i in range(N):
+            a = utils.sphere(tuple(pos[i]), float(R[i]), material=jm)
+            b = utils.sphere(tuple(pos[i]), float(R[i]), material=cm)
+            cid = O.bodies.appendClumped([a, b])[0]
+            self.clump.append(cid)
+            self.mem_n.append(a.id)
+            self.mem_s.append(b.id)
+        O.engines = [
+            W.ForceResetter(),
+            W.InteractionLoop(
+                [W.Ig2_Sphere_Sphere_ScGeom6D(avoidGranularRatcheting=False)],
+                [W.Ip2_JCFpmMat_JCFpmMat_JCFpmPhys(), W.Ip2_CohFrictMat_CohFrictMat_CohFrictPhys()],
+                [W.Law2_ScGeom_JCFpmPhys_JointedCohesiveFrictionalPM(neverErase=True),
+                 W.Law2_ScGeom6D_CohFrictPhys_CohesionMoment(neverErase=True)]),
+            W.NewtonIntegrator(damping=float(damping), gravity=(0, 0, 0)),
+        ]
+        self.In, self.Is = [], []
+        for c in range(C):
+            a, b = self.pairs[c]
+            self.In.append(utils.createInteraction(self.mem_n[a], self.mem_n[b]))
+            self.Is.append(utils.createInteraction(self.mem_s[a], self.mem_s[b]))
+        self.area, self.normal0, self.centroid, self.h0, self.d0 = area, normal, centroid, h0, d
+        self.kn = E * area / d
+        self.ks = Ec * area / (2 * np.maximum(h0, hmin))
+        # static mass scaling: m_i = mass_factor * sum(k) * dt^2 (stable explicit steps, omega dt < 2)
+        ksum = np.zeros(N)
+        np.add.at(ksum, self.pairs[:, 0], self.kn + self.ks)
+        np.add.at(ksum, self.pairs[:, 1], self.kn + self.ks)
+        self.mass = mass_factor * ksum * dt ** 2
+        r_eq = (3 * vol / (4 * np.pi)) ** (1 / 3)
+        self.inertia = 0.4 * self.mass * r_eq ** 2 * 4.0   # rotational stiffness ~ k r^2 (x4 margin)
+        self.blocked = blocked.astype(bool)
+        self.vimp = vimp
+        for i, cid in enumerate(self.clump):
+            st = O.bodies[cid].state
+            st.mass = float(self.mass[i])
+            st.inertia = Vector3(*([float(self.inertia[i])] * 3))
+            st.blockedDOFs = "".join(ch for ch, bl in zip("xyz", self.blocked[i]) if bl) + \
+                "".join(ch for ch, bl in zip("XYZ", blocked_rot[i]) if bl)
+            st.vel = Vector3(*[float(v) if bl else 0.0 for v, bl in zip(vimp[i], self.blocked[i])])
+        O.dt = float(dt)
+        for c in range(C):
+            self.Is[c].phys.kn = 0.0
+        O.step()        # the normal law sets its reference distance on the first step; then ours
+        self.x0 = self.positions()
+        for c in range(C):
+            ip = self.In[c].phys
+            ip.kn = float(self.kn[c])
+            ip.ks = 0.0
+            ip.isCohesive = False
+            ip.tanFrictionAngle = 0.0
+            ip.initD = float(self.In[c].geom.penetrationDepth + 2 * h0[c])
+            sp = self.Is[c].phys
+            sp.kn = 0.0
+            sp.ks = float(self.ks[c])
+            sp.tangensOfFrictionAngle = 0.0
+            sp.unpMax = -1.0
+            sp.normalAdhesion = 1e30
+            sp.shearAdhesion = 1e30
+        self.initD0 = np.array([ip.phys.initD for ip in self.In])
+        self.torn = np.zeros(C, dtype=bool)
+        self.time = 0.0
+        return [np.array([N, C, dt, self.mass.mean()])]
+
+    def positions(self):
+        O = self.O
+        return np.array([tuple(O.bodies[c].state.pos) for c in self.clump])
+
+    def refresh(self):
+        """Re-fetch interaction handles (after a state restore)."""
+        O = self.O
+        self.In = [O.interactions[self.mem_n[a], self.mem_n[b]] for a, b in self.pairs]
+        self.Is = [O.interactions[self.mem_s[a], self.mem_s[b]] for a, b in self.pairs]
+
+    # ---- one increment --------------------------------------------------------------------------
+    def apply_pressure(self, p_rel, torn):
+        O, V3 = self.O, self.V3
+        newly = torn & ~self.torn
+        for c in np.nonzero(newly)[0]:
+            sp = self.Is[c].phys
+            sp.ks = 0.0
+            sp.shearForce = V3(0, 0, 0)
+        self.torn = self.torn | torn
+        x = self.positions()
+        a, b = self.pairs[:, 0], self.pairs[:, 1]
+        f = -(p_rel * self.area)[:, None] * self.normal0           # force on a
+        F = np.zeros((self.N, 3))
+        T = np.zeros((self.N, 3))
+        np.add.at(F, a, f)
+        np.add.at(F, b, -f)
+        np.add.at(T, a, np.cross(self.centroid - x[a], f))
+        np.add.at(T, b, np.cross(self.centroid - x[b], -f))
+        for i, cid in enumerate(self.clump):
+            O.forces.setPermF(cid, V3(*F[i]))
+            O.forces.setPermT(cid, V3(*T[i]))
+        self.permF = F
+
+    def kinetic(self):
+        O = self.O
+        v = np.array([tuple(O.bodies[c].state.vel) for c in self.clump])
+        w = np.array([tuple(O.bodies[c].state.angVel) for c in self.clump])
+        dv = v - np.where(self.blocked, self.vimp, 0.0)
+        # grains between the supports move with the affine field: measure fluctuations about it
+        free = ~self.blocked
+        x = self.positions()
+        aff = self.affine_velocity(x)
+        dv[free] = (v - aff)[free]
+        return 0.5 * float((self.mass[:, None] * dv ** 2).sum() + (self.inertia[:, None] * w ** 2).sum())
+
+    def affine_velocity(self, x):
+        # imposed velocity grows linearly from the roller (0) to the pulled grains (vimp)
+        out = np.zeros_like(x)
+        for ax in range(3):
+            pulled = self.blocked[:, ax] & (self.vimp[:, ax] != 0)
+            if pulled.any():
+                L = x[pulled, ax].mean()
+                out[:, ax] = self.vimp[pulled, ax].mean() * x[:, ax] / L
+        return out
+
+    def elastic(self):
+        e = 0.0
+        for c in range(len(self.In)):
+            fn = self.In[c].phys.normalForce.norm()
+            if fn > 0:
+                e += 0.5 * fn * fn / self.kn[c]
+            if self.ks[c] > 0 and not self.torn[c]:
+                fs = self.Is[c].phys.shearForce.norm()
+                e += 0.5 * fs * fs / self.ks[c]
+        return e
+
+    def advance(self, p_rel, torn, n_steps, relax_dt, n_samples):
+        O = self.O
+        self.apply_pressure(p_rel, torn.astype(bool))
+        n_steps = int(n_steps)
+        ke_max = 0.0
+        every = max(1, n_steps // max(1, int(n_samples)))
+        for s in range(n_steps):
+            O.step()
+            if (s + 1) % every == 0:
+                ke_max = max(ke_max, self.kinetic())
+        self.time += n_steps * O.dt
+        if relax_dt > 0:
+            self.relax(relax_dt)
+        return self.observe(ke_max)
+
+    def relax(self, dt):
+        """Ludwik (n = 0) relaxation of compressed contacts, exact for fixed total closure."""
+        q = 1.0 / self.m_lud
+        for c in range(len(self.In)):
+            ip = self.In[c].phys
+            fn = ip.normalForce.norm()
+            if fn <= 0:
+                continue
+            de = fn / self.kn[c]                                      # elastic overlap
+            rate = self.d0[c] * (self.kn[c] / (self.area[c] * self.k_lud)) ** q
+            de_new = (de ** (1 - q) + (q - 1) * rate * dt) ** (1 / (1 - q))
+            ip.initD = float(ip.initD + (de - de_new))
+
+    def observe(self, ke_max):
+        O = self.O
+        x = self.positions()
+        a, b = self.pairs[:, 0], self.pairs[:, 1]
+        du = (x[b] - self.x0[b]) - (x[a] - self.x0[a])
+        opening = np.einsum("ij,ij->i", du, self.normal0)
+        width = np.maximum(2 * self.h0 + opening, 0.0)
+        fn = np.array([i.phys.normalForce.norm() for i in self.In])
+        fs = np.array([i.phys.shearForce.norm() for i in self.Is])
+        overlap = np.array([max(0.0, i.geom.penetrationDepth - i.phys.initD) for i in self.In])
+        # total force on each grain (both members + pressure), summed over the blocked grains per face
+        F = np.zeros((self.N, 3))
+        for i in range(self.N):
+            F[i] = np.array(tuple(O.forces.f(self.mem_n[i]))) + np.array(tuple(O.forces.f(self.mem_s[i])))
+        F += self.permF
+        el = self.elastic()
+        return [width, fn, fs, overlap, F, x, np.array([ke_max, el, self.time])]
+
+    def save(self):
+        self.O.saveTmp("increment")
+        self.saved = (self.torn.copy(), self.time)
+
+    def restore(self):
+        self.O.loadTmp("increment")
+        self.torn, self.time = self.saved[0].copy(), self.saved[1]
+        self.refresh()
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--in", dest="inp", required=True)
+    ap.add_argument("--out", dest="out", required=True)
+    args = ap.parse_args()
+    fin = os.open(args.inp, os.O_RDONLY)
+    fout = os.open(args.out, os.O_WRONLY)
+    scene = Scene()
+
+    def send(word, arrays=()):
+        data = wire.pack(word, arrays)
+        view = memoryview(data)
+        while view:
+            n = os.write(fout, view)
+            view = view[n:]
+
+    while True:
+        try:
+            word, arrs = wire.read_message(lambda n: read_exact(fin, n))
+        except EOFError:
+            break
+        try:
+            if word == "quit":
+                send("ok")
+                break
+            elif word == "setup":
+                send("ok", scene.setup(*arrs))
+            elif word == "advance":
+                p, torn, ctrl = arrs
+                send("ok", scene.advance(p, torn, ctrl[0], ctrl[1], ctrl[2]))
+            elif word == "save":
+                scene.save()
+                send("ok")
+            elif word == "restore":
+                scene.restore()
+                send("ok")
+            else:
+                send("error", [np.frombuffer(f"unknown command {word}".encode(), dtype=np.uint8).astype(np.int64)])
+        except Exception as exc:  # report, then stop: the adapter raises with this text
+            import traceback
+            msg = (f"{type(exc).__name__}: {exc}\n" + traceback.format_exc()).encode()
+            send("error", [np.frombuffer(msg, dtype=np.uint8).astype(np.int64)])
+            break
+    os.close(fout)
+    os.close(fin)
+
+
+if __name__ == "__main__":
+    main()
