@@ -94,11 +94,16 @@ class Scene:
         self.area, self.normal0, self.centroid, self.h0, self.d0 = area, normal, centroid, h0, d
         self.kn = E * area / d
         self.ks = Ec * area / (2 * np.maximum(h0, hmin))
-        # static mass scaling: m_i = mass_factor * sum(k) * dt^2 (stable explicit steps, omega dt < 2)
+        # static mass scaling: m_i = mass_factor * (max k_n + sum k_s) * dt^2. Open channels act through
+        # k_s only, so the masses stay light enough for the grains to equilibrate within an increment;
+        # n simultaneous contacts give omega dt <= sqrt(n / mass_factor), stable (< 2) for n < 4 mass_factor
         ksum = np.zeros(N)
-        np.add.at(ksum, self.pairs[:, 0], self.kn + self.ks)
-        np.add.at(ksum, self.pairs[:, 1], self.kn + self.ks)
-        self.mass = mass_factor * ksum * dt ** 2
+        kmax = np.zeros(N)
+        np.add.at(ksum, self.pairs[:, 0], self.ks)
+        np.add.at(ksum, self.pairs[:, 1], self.ks)
+        np.maximum.at(kmax, self.pairs[:, 0], self.kn)
+        np.maximum.at(kmax, self.pairs[:, 1], self.kn)
+        self.mass = mass_factor * (kmax + ksum) * dt ** 2
         r_eq = (3 * vol / (4 * np.pi)) ** (1 / 3)
         self.inertia = 0.4 * self.mass * r_eq ** 2 * 4.0   # rotational stiffness ~ k r^2 (x4 margin)
         self.blocked = blocked.astype(bool)
@@ -111,6 +116,12 @@ class Scene:
                 "".join(ch for ch, bl in zip("XYZ", blocked_rot[i]) if bl)
             st.vel = Vector3(*[float(v) if bl else 0.0 for v, bl in zip(vimp[i], self.blocked[i])])
         O.dt = float(dt)
+        # start every free degree of freedom on the affine velocity field of the loading, so that the
+        # quasi-static run has no start-up transient (the supports impose the same field)
+        aff = self.affine_velocity(pos)
+        for i, cid in enumerate(self.clump):
+            st = O.bodies[cid].state
+            st.vel = Vector3(*[float(vimp[i][k]) if self.blocked[i][k] else float(aff[i][k]) for k in range(3)])
         for c in range(C):
             self.Is[c].phys.kn = 0.0
         O.step()        # the normal law sets its reference distance on the first step; then ours
@@ -168,19 +179,22 @@ class Scene:
         self.permF = F
 
     def kinetic(self):
+        """Non-affine kinetic energy: velocities minus the least-squares affine field v0 + G x [J].
+
+        The quasi-static motion itself (pull, lateral contraction) is affine on average and, with scaled
+        masses, would otherwise dominate; what must stay small is the fluctuation about it.
+        """
         O = self.O
         v = np.array([tuple(O.bodies[c].state.vel) for c in self.clump])
         w = np.array([tuple(O.bodies[c].state.angVel) for c in self.clump])
-        dv = v - np.where(self.blocked, self.vimp, 0.0)
-        # grains between the supports move with the affine field: measure fluctuations about it
-        free = ~self.blocked
         x = self.positions()
-        aff = self.affine_velocity(x)
-        dv[free] = (v - aff)[free]
+        X = np.column_stack([np.ones(len(x)), x])
+        coef, *_ = np.linalg.lstsq(X, v, rcond=None)
+        dv = v - X @ coef
         return 0.5 * float((self.mass[:, None] * dv ** 2).sum() + (self.inertia[:, None] * w ** 2).sum())
 
     def affine_velocity(self, x):
-        # imposed velocity grows linearly from the roller (0) to the pulled grains (vimp)
+        """Velocity field growing linearly from the fixed support (0) to the pulled grains (vimp)."""
         out = np.zeros_like(x)
         for ax in range(3):
             pulled = self.blocked[:, ax] & (self.vimp[:, ax] != 0)

@@ -1,6 +1,6 @@
 """The flow-solver interface and the discrete problem every flow solver must solve.
 
-Per triangle t of the channel network (P0 data): half-width h [m], torn flag, source s = 2 beta v* + wdot
+Per triangle t of the channel network (P0 data): half-width h [m] (wet if h > h_closed), torn flag, source s = 2 beta v* + wdot
 [m/s]. Per node (P1): old pressure p_old [Pa] and a held mask/value (dry or isolated nodes). Per box face:
 closed | pressure (value [Pa]) | flux (inflow superficial velocity u [m/s] over the face area).
 
@@ -34,6 +34,7 @@ class FlowProblem:
     torn: np.ndarray | None = None  # (n_tri,) bool
     held: np.ndarray | None = None  # (n_nodes,) bool, extra held nodes
     held_value: np.ndarray | None = None
+    h_closed: float = 0.0           # [m] a triangle with h <= h_closed carries no liquid
 
     def __post_init__(self):
         n_tri = len(self.h)
@@ -81,7 +82,7 @@ def face_areas(box) -> np.ndarray:
 
 
 def wet_mask(problem: FlowProblem) -> np.ndarray:
-    return (problem.h > 0) & ~problem.torn
+    return (problem.h > problem.h_closed) & ~problem.torn
 
 
 def isolated_nodes(network, problem: FlowProblem) -> np.ndarray:

@@ -57,7 +57,7 @@ class FreeFemFlow(FlowSolver):
         direct = 1.0 if self.linear_solver == "direct" else 0.0
         msg = b"".join([
             struct.pack("=d", 1.0),
-            _arr([problem.mu, problem.K_l, problem.inv_dt, self.rtol, direct]),
+            _arr([problem.mu, problem.K_l, problem.inv_dt, self.rtol, direct, problem.h_closed]),
             _arr(problem.h), _arr(problem.torn.astype(float)), _arr(problem.source),
             _arr(problem.p_old), _arr(problem.held.astype(float)), _arr(problem.held_value),
             _arr([BC_CODE[t] for t in problem.bc_type]), _arr(problem.bc_value), _arr(face_areas(self.box)),

@@ -57,16 +57,41 @@ class ScipyFlow(FlowSolver):
         if self.linear_solver == "direct":
             p[free] = spla.spsolve(Aff.tocsc(), rhs)
         else:
-            import pyamg
-            ml = pyamg.smoothed_aggregation_solver(Aff, symmetry="hermitian", max_coarse=200)
-            x0 = problem.p_old[free]
-            res = []
-            x = ml.solve(rhs, x0=x0, tol=self.rtol, accel="cg", maxiter=500, residuals=res)
-            self.last_iterations = len(res) - 1
-            r = np.linalg.norm(rhs - Aff @ x)
-            if not np.isfinite(r) or r > max(self.rtol * 1e3, 1e-6) * max(np.linalg.norm(rhs), 1e-300):
-                raise FloatingPointError(f"scipy flow: CG did not converge (residual {r:.3e})")
-            p[free] = x
+            p[free] = self._pcg(Aff, rhs, problem.p_old[free])
         if not np.all(np.isfinite(p)):
             raise FloatingPointError("scipy flow: non-finite pressure")
         return p
+
+    def _pcg(self, A, b, x0):
+        """CG preconditioned by smoothed-aggregation AMG, stopped on a backward-error measure.
+
+        Stop when |r| <= rtol (|b| + |2 diag(A) x|): |A||x| is approximated by 2 diag(A)|x| (exact for
+        a matrix with non-positive off-diagonals and zero row sums, as the stiffness part is). A test
+        relative to |b| alone cannot be met when the pressure has a large uniform part (closed
+        networks: |A||x| >> |b|) because of round-off in A x. FreeFEM's CG uses the same test.
+        """
+        import pyamg
+        ml = pyamg.smoothed_aggregation_solver(A, symmetry="hermitian", max_coarse=200, coarse_solver="splu")
+        M = ml.aspreconditioner(cycle="V")
+        d2 = 2.0 * A.diagonal()
+        x = x0.copy()
+        r = b - A @ x
+        z = M @ r
+        pp = z.copy()
+        rz = r @ z
+        nb = np.linalg.norm(b)
+        self.last_iterations = 0
+        for it in range(1, 1001):
+            if np.linalg.norm(r) <= self.rtol * (nb + np.linalg.norm(d2 * x)):
+                self.last_iterations = it - 1
+                return x
+            Ap = A @ pp
+            alpha = rz / (pp @ Ap)
+            x += alpha * pp
+            r -= alpha * Ap
+            z = M @ r
+            rz_new = r @ z
+            pp = z + (rz_new / rz) * pp
+            rz = rz_new
+        raise FloatingPointError(f"scipy flow: AMG-CG did not reach the backward error {self.rtol:g} in 1000 "
+                                 f"iterations (|r| = {np.linalg.norm(r):.3e}, |b| = {nb:.3e})")

@@ -8,6 +8,8 @@ from __future__ import annotations
 REQUIRED_EFFECTS = {
     "geometry": {"flow": False, "deformation": False},
     "permeability": {"flow": True, "deformation": False},
+    "suction": {"flow": False, "deformation": True, "failure": False},
+    "tensile": {"deformation": True, "solidification": False},
 }
 
 
@@ -16,6 +18,8 @@ def scene_runner(kind: str):
         from .geometry import run
     elif kind == "permeability":
         from .permeability import run
+    elif kind in ("suction", "tensile"):
+        from .tensile import run
     else:
         raise NotImplementedError(f"scene.kind = {kind!r} is not implemented yet")
     return run

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from adapters.flow import FlowProblem, channel_fluxes, face_flows, isolated_nodes
-from adapters.flow.base import _edge_owner
+from adapters.flow.base import _edge_owner, wet_mask
 
 from ..config import FACES
 from ..output import plot_network, write_network_xdmf
@@ -22,7 +22,8 @@ def problem_of(case, ms) -> FlowProblem:
     h = ms.channels.half_width[net.tri_channel]
     prob = FlowProblem(h=h, source=np.zeros(len(h)), p_old=np.zeros(net.n_nodes), mu=case["material"]["mu_l"],
                        K_l=case["material"]["K_l"], inv_dt=0.0,
-                       bc_type=tuple(f[f"bc_{x}"] for x in FACES), bc_value=tuple(f[f"value_{x}"] for x in FACES))
+                       bc_type=tuple(f[f"bc_{x}"] for x in FACES), bc_value=tuple(f[f"value_{x}"] for x in FACES),
+                       h_closed=f["h_closed_fraction"] * float(ms.channels.half_width.mean()))
     held = isolated_nodes(net, prob)
     prob.held = held
     prob.held_value = np.full(net.n_nodes, case["material"]["p_a"])
@@ -33,7 +34,7 @@ def face_mean_pressure(net, prob, p, face: int) -> float:
     sel = net.edge_label == face + 1
     e = net.edges[sel]
     tri = _edge_owner(net)[sel]
-    w = np.where(~prob.torn[tri], 2 * prob.h[tri], 0.0) * np.linalg.norm(
+    w = np.where(wet_mask(prob)[tri], 2 * prob.h[tri], 0.0) * np.linalg.norm(
         net.points[e[:, 1]] - net.points[e[:, 0]], axis=1)
     pe = 0.5 * (p[e[:, 0]] + p[e[:, 1]])
     return float((w * pe).sum() / w.sum())

@@ -1,0 +1,121 @@
+"""Acceleration of the implicit coupling iterations x_{k+1} = H(x_k) (H: mechanics then flow).
+
+Residual r_k = H(x_k) - x_k. Schemes (as preCICE names them):
+- constant:  x_{k+1} = x_k + w r_k
+- aitken:    w_k = -w_{k-1} r_{k-1}.(r_k - r_{k-1}) / |r_k - r_{k-1}|^2, first w_0 = w (Irons-Tuck)
+- iqn-ils:   columns V_i = r_k - r_i, W_i = H(x_k) - H(x_i) of this increment's iterates;
+             alpha = argmin |V alpha + r_k| (QR), x_{k+1} = H(x_k) + W alpha; first step constant.
+             Columns from previous increments are reused (``reuse`` increments), the oldest dropped
+             first; columns that make V ill-conditioned are filtered (QR diagonal < eps |R_11|).
+Convergence (preCICE-style): relative |r| / |H(x)| < rel_tol, or absolute RMS(r) < abs_tol.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+class Accelerator:
+    def __init__(self, omega: float = 0.5):
+        self.omega = omega
+
+    def start_increment(self) -> None:
+        pass
+
+    def forget(self) -> None:
+        """Drop what was learnt about the operator (it changed: tears, new clusters)."""
+        self.start_increment()
+
+    def next(self, x: np.ndarray, hx: np.ndarray) -> np.ndarray:
+        raise NotImplementedError  # pragma: no cover
+
+
+class ConstantRelaxation(Accelerator):
+    name = "constant"
+
+    def next(self, x, hx):
+        return x + self.omega * (hx - x)
+
+
+class Aitken(Accelerator):
+    name = "aitken"
+
+    def start_increment(self):
+        self.r_old = None
+        self.w = self.omega
+
+    def next(self, x, hx):
+        r = hx - x
+        if self.r_old is not None:
+            dr = r - self.r_old
+            den = float(dr @ dr)
+            if den > 0:
+                self.w = -self.w * float(self.r_old @ dr) / den
+        self.r_old = r
+        return x + self.w * r
+
+
+class IQNILS(Accelerator):
+    name = "iqn-ils"
+
+    def __init__(self, omega: float = 0.5, reuse: int = 8, eps: float = 1e-3):
+        super().__init__(omega)
+        self.reuse = reuse
+        self.eps = eps
+        self.old_V: list = []   # per past increment: (V, W)
+        self.start_increment()
+
+    def start_increment(self):
+        if getattr(self, "V", None):
+            self.old_V.insert(0, (np.column_stack(self.V), np.column_stack(self.W)))
+            self.old_V = self.old_V[: self.reuse]
+        self.V, self.W = [], []
+        self.r_ref = None
+        self.hx_ref = None
+
+    def next(self, x, hx):
+        r = hx - x
+        if self.r_ref is not None:
+            self.V.insert(0, r - self.r_ref)
+            self.W.insert(0, hx - self.hx_ref)
+        self.r_ref, self.hx_ref = r, hx
+        old = [(V, W) for V, W in self.old_V if V.shape[0] == len(r)]
+        cols_V = list(self.V) + [v for V, _ in old for v in V.T]
+        cols_W = list(self.W) + [w for _, W in old for w in W.T]
+        if not cols_V:
+            return x + self.omega * r
+        V = np.column_stack(cols_V)
+        W = np.column_stack(cols_W)
+        keep = self._filter(V)
+        V, W = V[:, keep], W[:, keep]
+        if V.shape[1] == 0:
+            return x + self.omega * r
+        alpha, *_ = np.linalg.lstsq(V, -r, rcond=None)
+        return hx + W @ alpha
+
+    def forget(self):
+        self.old_V = []
+        self.V, self.W = [], []
+        self.start_increment()
+
+    def _filter(self, V):
+        keep = []
+        Q = np.zeros((V.shape[0], 0))
+        for j in range(V.shape[1]):
+            v = V[:, j] - Q @ (Q.T @ V[:, j])
+            nv = np.linalg.norm(v)
+            if nv > self.eps * max(np.linalg.norm(V[:, j]), 1e-300):
+                Q = np.column_stack([Q, v / nv])
+                keep.append(j)
+        return keep
+
+
+def make_accelerator(name: str, omega: float) -> Accelerator:
+    return {"constant": ConstantRelaxation, "aitken": Aitken, "iqn-ils": IQNILS}[name](omega)
+
+
+def converged(x: np.ndarray, hx: np.ndarray, rel_tol: float, abs_tol: float) -> tuple[bool, float, float]:
+    r = hx - x
+    nr = float(np.linalg.norm(r))
+    rel = nr / max(float(np.linalg.norm(hx)), 1e-300)
+    rms = nr / np.sqrt(max(len(r), 1))
+    return (rel < rel_tol or rms < abs_tol), rel, rms

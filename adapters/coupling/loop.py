@@ -1,0 +1,230 @@
+"""The increment loop of the partitioned hydro-mechanical coupling (paper section 2.5).
+
+Interface data. Mechanics input: one liquid pressure per connected liquid cluster, x = (p_1..p_m) [Pa]
+(the paper: "the pressure gradient ... is negligible for the SDM calculations ... the liquid pressure
+is uniform"); a cluster is a connected set of intact wet channels (h > h_closed), linked by triple
+lines; torn and closed channels carry p_a. Flow input: the channel full widths w_c [m] and their rates
+wdot_c = (w_c - w_c,start) / dt [m/s]. The flow solve gives the full pressure field; its channel means
+are what the failure rule tests and what is written out.
+Why clusters and not every channel: the liquid is nearly incompressible (K_l = 45 GPa in micron
+channels), so the flow maps any width change to an almost uniform pressure with a gain dH/dp of
+order -1e4 to -1e5, while local channel-pressure perturbations move single grains and switch contacts:
+iterating on every channel pressure is not smooth enough to converge; on cluster pressures it is.
+One increment dt:
+  save mechanics state; x_0 = cluster pressures of the last increment
+  repeat: restore state, mechanics.advance(x_k) -> w, wdot
+          flow: div(2h^3/(3 mu) grad p) = wdot + (2h/K_l)(p - p_start)/dt on intact wet channels
+          H(x_k) = area-weighted mean of p over each cluster; x_{k+1} = accelerator(x_k, H(x_k))
+          converged when the update |x_{k+1} - x_k| is below rel_tol |x_{k+1}| or abs_tol (RMS)
+          (constant relaxation: the residual |H(x_k) - x_k| instead). With a gain of ~1e5 the residual
+          amplifies an error in x by that factor, so the quasi-Newton update is the error measure; the
+          field kept is the flow's deviation from its cluster mean plus the converged x_{k+1}.
+          converged (relative or absolute measure)? -> failure rule on H(x_k): new tears (cascading)
+              change the operator: iterate again with them; none -> accept
+          else x_{k+1} = accelerator(x_k, H(x_k))
+An increment that does not converge within coupling.max_iterations is retried with dt/2, up to
+coupling.max_halvings times, then the run stops with CouplingDiverged. Without flow the channel
+pressure is the imposed one (suction scene) or p_a (dry test): one mechanics advance, no iteration.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..failure import apply_failure
+from ..flow.base import FlowProblem, isolated_nodes
+from .acceleration import converged, make_accelerator
+
+
+class CouplingDiverged(RuntimeError):
+    pass
+
+
+@dataclass
+class IncrementResult:
+    dt: float
+    state: object                  # MechState accepted
+    p_channel: np.ndarray          # (C,) [Pa]
+    p_nodal: np.ndarray | None     # (n_nodes,) [Pa]
+    torn: np.ndarray               # (C,) bool
+    new_tears: int
+    iterations: int
+    residuals: list = field(default_factory=list)   # relative residual per iteration
+    halvings: int = 0
+
+
+def channel_mean_operator(network, n_channels: int) -> sp.csr_matrix:
+    """P (C x n_nodes): P @ p is the area-weighted mean of the P1 pressure over each channel."""
+    area = network.tri_area()
+    tri = network.triangles
+    rows = np.repeat(network.tri_channel, 3)
+    cols = tri.ravel()
+    vals = np.repeat(area / 3.0, 3)
+    P = sp.csr_matrix((vals, (rows, cols)), shape=(n_channels, network.n_nodes))
+    a_ch = np.bincount(network.tri_channel, weights=area, minlength=n_channels)
+    return sp.diags(1.0 / np.maximum(a_ch, 1e-300)) @ P
+
+
+class IncrementLoop:
+    def __init__(self, case, ms, mech, flow=None, graph=None, imposed_pressure=None):
+        self.case = case
+        self.ms = ms
+        self.mech = mech
+        self.flow = flow
+        self.graph = graph
+        mat = case["material"]
+        self.p_a = mat["p_a"]
+        self.gamma = mat["gamma_cos_theta"]
+        cp = case["coupling"]
+        self.cp = cp
+        C = len(ms.channels.half_width)
+        self.C = C
+        self.torn = np.zeros(C, dtype=bool)
+        self.width = 2 * ms.channels.half_width.copy()
+        self.imposed = imposed_pressure
+        self.p_channel = np.full(C, self.p_a if imposed_pressure is None else imposed_pressure, dtype=float)
+        self.p_nodal = None
+        self.acc = make_accelerator(cp["acceleration"], cp["relaxation"])
+        if flow is not None:
+            self.P = channel_mean_operator(ms.network, C)
+            self.p_nodal = np.full(ms.network.n_nodes, self.p_a)
+            if graph is None:
+                from ..failure import channel_graph
+                graph = channel_graph(ms.network, C, [])
+            self.adjacency = graph.adjacency
+            self.area = ms.tess.facet_area[ms.channels.facet]
+        self.compressible = case["effects"]["compressibility"]
+        self.h_closed = case["flow"]["h_closed_fraction"] * float(ms.channels.half_width.mean())
+
+    # --- flow half of the operator --------------------------------------------------------------
+    def flow_pressure(self, width, wdot, torn, dt):
+        net = self.ms.network
+        mat = self.case["material"]
+        h_tri = 0.5 * width[net.tri_channel]
+        prob = FlowProblem(h=h_tri, source=wdot[net.tri_channel], p_old=self.p_nodal, mu=mat["mu_l"], K_l=mat["K_l"],
+                           inv_dt=(1.0 / dt) if self.compressible else 0.0, bc_type=self._bc_types(),
+                           bc_value=self._bc_values(), torn=torn[net.tri_channel], h_closed=self.h_closed)
+        prob.held = isolated_nodes(net, prob)
+        prob.held_value = np.full(net.n_nodes, self.p_a)
+        p = self.flow.solve(prob)
+        pc = self.P @ p
+        pc[torn] = self.p_a
+        return pc, p
+
+    def _bc_types(self):
+        from workflow.config import FACES
+        return tuple(self.case["flow"][f"bc_{f}"] for f in FACES)
+
+    def _bc_values(self):
+        from workflow.config import FACES
+        return tuple(self.case["flow"][f"value_{f}"] for f in FACES)
+
+    def mech_input(self, x, torn):
+        """Relative pressure per channel for the mechanics: p_c - p_a, zero on torn channels."""
+        return np.where(torn, 0.0, x - self.p_a)
+
+    def clusters(self, width, torn):
+        """Label of the liquid cluster of each channel (-1: torn or closed) and their count."""
+        from scipy.sparse.csgraph import connected_components
+        wet = (0.5 * width > self.h_closed) & ~torn
+        idx = np.nonzero(wet)[0]
+        lab = -np.ones(self.C, dtype=np.int64)
+        if len(idx) == 0:
+            return lab, 0
+        m, sub = connected_components(self.adjacency[idx][:, idx], directed=False)
+        lab[idx] = sub
+        return lab, m
+
+    def cluster_mean(self, pc, lab, m):
+        sel = lab >= 0
+        num = np.bincount(lab[sel], weights=(self.area * pc)[sel], minlength=m)
+        den = np.bincount(lab[sel], weights=self.area[sel], minlength=m)
+        return num / den
+
+    def _shift_nodal(self, p_nodal, lab, shift):
+        """Add each cluster's pressure shift to the nodes of its triangles (held nodes unchanged)."""
+        net = self.ms.network
+        tri_lab = lab[net.tri_channel]
+        out = p_nodal.copy()
+        sel = tri_lab >= 0
+        node_shift = np.zeros(net.n_nodes)
+        node_shift[net.triangles[sel].ravel()] = np.repeat(shift[tri_lab[sel]], 3)
+        return out + node_shift
+
+    def expand(self, x, lab):
+        return np.where(lab >= 0, x[np.maximum(lab, 0)], self.p_a)
+
+    # --- one increment ------------------------------------------------------------------------
+    def step(self, dt: float) -> IncrementResult:
+        halvings = 0
+        while True:
+            try:
+                res = self._try(dt)
+                res.halvings = halvings
+                return res
+            except CouplingDiverged as exc:
+                if halvings >= self.cp["max_halvings"]:
+                    raise CouplingDiverged(f"{exc}; gave up after {halvings} halvings of the increment "
+                                           f"(coupling.max_halvings = {self.cp['max_halvings']})") from None
+                self.mech.restore()
+                halvings += 1
+                dt /= 2
+
+    def _try(self, dt: float) -> IncrementResult:
+        mech = self.mech
+        if self.flow is None:
+            st = mech.advance(self.mech_input(self.p_channel, self.torn), self.torn, dt)
+            self.width = st.width
+            return IncrementResult(dt, st, self.p_channel.copy(), None, self.torn.copy(), 0, 1, [])
+        mech.save()
+        w_start = self.width.copy()
+        torn = self.torn.copy()
+        lab, m = self.clusters(w_start, torn)
+        x = self.cluster_mean(self.p_channel, lab, m)
+        self.acc.start_increment()
+        residuals = []
+        n_new = 0
+        k = 0
+        first = True
+        while True:
+            if not first:
+                mech.restore()
+            first = False
+            st = mech.advance(self.mech_input(self.expand(x, lab), torn), torn, dt)
+            wdot = (st.width - w_start) / dt
+            pc, p_nodal = self.flow_pressure(st.width, wdot, torn, dt)
+            hx = self.cluster_mean(pc, lab, m)
+            if not (np.all(np.isfinite(hx)) and np.all(np.isfinite(p_nodal))):
+                raise CouplingDiverged("non-finite pressure in the coupling iterations")
+            x_new = self.acc.next(x, hx)
+            ok, rel, rms = converged(x, x_new if self.acc.name != "constant" else hx, self.cp["rel_tol"],
+                                     self.cp["abs_tol"])
+            residuals.append(rel)
+            k += 1
+            if ok:
+                # the uniform part of the field is the converged cluster pressure; the flow gives the rest
+                pc = np.where(lab >= 0, pc - self.expand(hx, lab) + self.expand(x_new, lab), pc)
+                if self.graph is not None and self.case["effects"]["failure"]:
+                    new = apply_failure(self.graph, pc, 0.5 * st.width, torn, self.gamma, self.p_a)
+                    if (new & ~torn).any():
+                        n_new += int((new & ~torn).sum())
+                        torn = new
+                        lab_new, m = self.clusters(st.width, torn)
+                        x = self.cluster_mean(pc, lab_new, m)
+                        lab = lab_new
+                        self.acc.forget()
+                        continue
+                p_nodal = self._shift_nodal(p_nodal, lab, x_new - hx)
+                break
+            if k >= self.cp["max_iterations"]:
+                raise CouplingDiverged(f"coupling did not converge in {k} iterations (last change "
+                                       f"{rel:.3e} relative, {rms:.3e} Pa RMS)")
+            x = x_new
+        hx = pc
+        self.torn = torn
+        self.width = st.width
+        self.p_channel = hx
+        self.p_nodal = p_nodal
+        return IncrementResult(dt, st, hx.copy(), p_nodal.copy(), torn.copy(), n_new, k, residuals)

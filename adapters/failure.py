@@ -1,0 +1,87 @@
+"""Failure module (FM): the capillary criterion of paper eqs. (4)-(6) on channels open to the air.
+
+A channel c that is connected to the atmosphere tears when
+    p_c < p_a - (gamma cos Theta) / h_c                              [Pa], h_c = w_c / 2 [m]
+Connected: it has an edge on a free box face (``failure.free_faces``), or it shares a triple line
+with a torn channel that is connected. Tears cascade: each newly torn channel connects its
+neighbours, which are tested with the same pressures until nothing changes. A torn channel stays
+torn, carries p_a in the mechanics and drops out of the flow. The cavitation pressure of the widest
+connected intact channel, p_c,max = p_a - gamma cos Theta / h_max, is what Fig. 6 plots.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+FACE_INDEX = {"x_min": 0, "x_max": 1, "y_min": 2, "y_max": 3, "z_min": 4, "z_max": 5}
+
+
+@dataclass
+class ChannelGraph:
+    adjacency: sp.csr_matrix     # (C, C) channels sharing a triple line (a network edge)
+    on_free_face: np.ndarray     # (C,) bool
+
+
+def channel_graph(network, n_channels: int, free_faces) -> ChannelGraph:
+    tri = network.triangles
+    owner = network.tri_channel
+    edges = np.concatenate([np.sort(tri[:, [1, 2]], axis=1), np.sort(tri[:, [0, 1]], axis=1),
+                            np.sort(tri[:, [0, 2]], axis=1)])
+    ch = np.concatenate([owner, owner, owner])
+    key = edges[:, 0].astype(np.int64) * network.n_nodes + edges[:, 1]
+    order = np.argsort(key, kind="stable")
+    key, ch = key[order], ch[order]
+    rows, cols = [], []
+    start = 0
+    for end in np.concatenate([np.nonzero(np.diff(key))[0] + 1, [len(key)]]):
+        group = np.unique(ch[start:end])
+        if len(group) > 1:
+            for a in group:
+                for b in group:
+                    if a != b:
+                        rows.append(a)
+                        cols.append(b)
+        start = end
+    adj = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_channels, n_channels))
+    adj.data[:] = 1.0
+    free = np.zeros(n_channels, dtype=bool)
+    labels = [FACE_INDEX[f] + 1 for f in free_faces]
+    from .flow.base import _edge_owner
+    sel = np.isin(network.edge_label, labels)
+    free[owner[_edge_owner(network)[sel]]] = True
+    return ChannelGraph(adj, free)
+
+
+def connected_to_air(graph: ChannelGraph, torn: np.ndarray) -> np.ndarray:
+    """Channels with a free-face edge, or sharing a triple line with a torn channel.
+
+    Only connected channels can tear and a torn channel stays torn, so every torn channel is
+    connected: its neighbours are too.
+    """
+    near = graph.adjacency @ torn.astype(float) > 0
+    return graph.on_free_face | near
+
+
+def apply_failure(graph: ChannelGraph, p: np.ndarray, half_width: np.ndarray, torn: np.ndarray,
+                  gamma_cos: float, p_a: float) -> np.ndarray:
+    """New torn set after the criterion with cascades (pressures held fixed during the cascade)."""
+    torn = torn.copy()
+    with np.errstate(divide="ignore"):
+        threshold = np.where(half_width > 0, p_a - gamma_cos / half_width, -np.inf)
+    while True:
+        cand = connected_to_air(graph, torn) & ~torn & (p < threshold)
+        if not cand.any():
+            return torn
+        torn |= cand
+
+
+def cavitation_pressure_max(graph: ChannelGraph, half_width: np.ndarray, torn: np.ndarray, gamma_cos: float,
+                            p_a: float) -> tuple[float, int]:
+    """p_c,max = p_a - gamma cos Theta / h_max over intact connected channels, and that channel."""
+    cand = connected_to_air(graph, torn) & ~torn & (half_width > 0)
+    if not cand.any():
+        return float("nan"), -1
+    c = int(np.argmax(np.where(cand, half_width, -1.0)))
+    return float(p_a - gamma_cos / half_width[c]), c

@@ -1,0 +1,199 @@
+"""Tensile test of the semi-solid RVE (paper section 3, Figs. 5-7) and the suction check.
+
+Kinds:
+- ``tensile``: the pulled face moves at strain_rate * L; with effects.flow the channel pressure comes
+  from the coupled flow solve (all faces closed for the flow in the paper's test), with
+  effects.failure the capillary rule tears channels open to the air. A dry test (no flow) never
+  starts FreeFEM: channels carry p_a.
+- ``suction``: the same loading under a uniform imposed liquid pressure on every channel and no flow;
+  the stress on the pulled face must be -p (verification of the pressure-force coupling).
+Stress = reaction of the pulled face support / face area [Pa], tension positive; strain = u / L.
+Bulk fracture: the stress has fallen below failure.fracture_stress_fraction * sigma_max after the
+maximum, or mechanics.max_strain is reached.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from adapters.coupling import IncrementLoop
+from adapters.mechanics import increment_time
+
+from ..output import plot_network, write_json, write_network_xdmf
+
+
+def run(ctx) -> dict:
+    case, ms, out, log = ctx.case, ctx.ms, ctx.out, ctx.log
+    kind = case["scene"]["kind"]
+    mech_cfg = case["mechanics"]
+    mech = ctx.modules.mechanics()
+    scene = mech.scene
+    flow = ctx.modules.flow() if case["effects"]["flow"] else None
+    graph = None
+    if case["effects"]["failure"]:
+        from adapters.failure import channel_graph
+        graph = channel_graph(ms.network, len(ms.channels.half_width), case["failure"]["free_faces"])
+    imposed = mech_cfg["imposed_pressure"] if kind == "suction" else None
+    loop = IncrementLoop(case, ms, mech, flow, graph, imposed_pressure=imposed)
+    face = scene.pulled_face
+    L = scene.box[face // 2]
+    rate = mech_cfg["strain_rate"]
+    dt0 = increment_time(case)
+    hist = History()
+    strain, sigma_max, eps_at_max, init_strain = 0.0, -np.inf, 0.0, None
+    ke_ratio = []
+    fracture_frac = case["failure"]["fracture_stress_fraction"]
+    field_strains = sorted(case["output"]["fields_at_strains"])
+    from tqdm import tqdm
+    bar = tqdm(total=mech_cfg["max_strain"], unit="strain", bar_format="{l_bar}{bar}| {n:.4f}/{total:.4f} {postfix}",
+               disable=None)
+    status = "max_strain"
+    try:
+        while strain < mech_cfg["max_strain"] - 1e-12:
+            dt = min(dt0, (mech_cfg["max_strain"] - strain) / rate)
+            res = loop.step(dt)
+            st = res.state
+            strain = st.time * rate
+            sigma = st.stress(scene, face)
+            ratio = st.kinetic_max / st.elastic if st.elastic > 0 else 0.0
+            ke_ratio.append(ratio)
+            pcm = _pc_max(graph, loop, case)
+            hist.add(strain=strain, stress=sigma, p_mean=_mean(res.p_channel, ~res.torn), p_min=_min(res.p_channel, ~res.torn),
+                     p_c_max=pcm, n_torn=int(res.torn.sum()), iterations=res.iterations, halvings=res.halvings,
+                     kinetic=st.kinetic_max, elastic=st.elastic, stress_y=st.stress(scene, 3) if scene.blocked[:, 1].any() else np.nan,
+                     residuals=res.residuals, max_overlap=float(st.overlap.max()) if len(st.overlap) else 0.0)
+            if res.torn.any() and init_strain is None:
+                init_strain = strain
+            if sigma > sigma_max:
+                sigma_max, eps_at_max = sigma, strain
+            bar.set_postfix_str(f"stress {sigma / 1e6:7.3f} MPa, it {res.iterations}, torn {int(res.torn.sum())}")
+            bar.update(strain - bar.n)
+            while field_strains and strain >= field_strains[0] - 1e-12:
+                _write_fields(out, ms, loop, res, field_strains.pop(0))
+            if kind == "tensile" and sigma_max > 0 and sigma < fracture_frac * sigma_max and strain > eps_at_max:
+                status = "fractured"
+                break
+    finally:
+        bar.close()
+        hist.write(out / "history.h5")
+    _write_fields(out, ms, loop, res, strain, name="fields_final")
+    if case["output"]["png"]:
+        hist.plots(out, case, init_strain)
+    summary = {
+        "grain_model": mech_cfg["grain_model"],
+        "strain_rate": rate,
+        "increments": len(hist.rows),
+        "final_strain": strain,
+        "stress_xx_Pa": hist.rows[-1]["stress"],
+        "sigma_max_Pa": sigma_max,
+        "strain_at_sigma_max": eps_at_max,
+        "kinetic_to_elastic_max": float(max(ke_ratio)) if ke_ratio else 0.0,
+        "kinetic_to_elastic_limit": mech_cfg["ke_ratio_max"],
+        "quasi_static": bool(max(ke_ratio) <= mech_cfg["ke_ratio_max"]) if ke_ratio else True,
+        "max_overlap_over_h": float(max(r["max_overlap"] for r in hist.rows) / ms.channels.half_width.mean()),
+        "end": status,
+        "dem_steps_per_increment": mech_cfg["steps_per_increment"],
+    }
+    if kind == "suction":
+        summary["imposed_pressure_Pa"] = imposed
+        summary["stress_over_minus_p"] = hist.rows[-1]["stress"] / (-imposed)
+    if flow is not None:
+        its = [r["iterations"] for r in hist.rows]
+        summary.update({
+            "coupling_iterations_mean": float(np.mean(its)), "coupling_iterations_max": int(np.max(its)),
+            "acceleration": case["coupling"]["acceleration"], "p_min_Pa": float(np.nanmin([r["p_min"] for r in hist.rows])),
+        })
+    if graph is not None:
+        summary["crack_initiation_strain"] = init_strain
+        summary["n_torn_channels"] = int(loop.torn.sum())
+    if not summary["quasi_static"]:
+        log.say(f"warning: kinetic/elastic energy reached {summary['kinetic_to_elastic_max']:.3g} > "
+                f"mechanics.ke_ratio_max = {mech_cfg['ke_ratio_max']:g}: not quasi-static")
+    return summary
+
+
+def _mean(p, mask):
+    return float(p[mask].mean()) if mask.any() else float("nan")
+
+
+def _min(p, mask):
+    return float(p[mask].min()) if mask.any() else float("nan")
+
+
+def _pc_max(graph, loop, case):
+    if graph is None:
+        return float("nan")
+    from adapters.failure import cavitation_pressure_max
+    mat = case["material"]
+    return cavitation_pressure_max(graph, 0.5 * loop.width, loop.torn, mat["gamma_cos_theta"], mat["p_a"])[0]
+
+
+class History:
+    """Per-increment records -> history.h5 and the Fig. 5/6 pictures."""
+
+    def __init__(self):
+        self.rows = []
+
+    def add(self, **row):
+        self.rows.append(row)
+
+    def write(self, path):
+        import h5py
+        if not self.rows:
+            return
+        with h5py.File(path, "w") as f:
+            for key in self.rows[0]:
+                if key == "residuals":
+                    flat = np.concatenate([np.asarray(r["residuals"], float) for r in self.rows]) if self.rows else []
+                    f["residuals"] = np.asarray(flat)
+                    f["residual_offsets"] = np.concatenate([[0], np.cumsum([len(r["residuals"]) for r in self.rows])])
+                else:
+                    f[key] = np.array([r[key] for r in self.rows], dtype=float)
+            f.attrs["units"] = "strain [-], stress/pressures [Pa], energies [J]"
+
+    def plots(self, out, case, init_strain):
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        eps = np.array([r["strain"] for r in self.rows])
+        sig = np.array([r["stress"] for r in self.rows]) / 1e6
+        gs = case["solidification"]["target_gs"]
+        fig, ax = plt.subplots(figsize=(6, 4.2))
+        ax.plot(np.r_[0, eps], np.r_[0, sig], "-o", ms=3, label=f"gs = {gs:.2f}")
+        if init_strain is not None:
+            ax.axvline(init_strain, color="r", ls=":", label=f"first tear, strain {init_strain:.4f}")
+        ax.set_xlabel("strain [-]")
+        ax.set_ylabel("stress [MPa]")
+        ax.set_title(f"Stress-strain ({case.name}), strain rate {case['mechanics']['strain_rate']:g} /s")
+        ax.legend()
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out / "fig5_stress_strain.png", dpi=120)
+        plt.close(fig)
+        pm = np.array([r["p_mean"] for r in self.rows]) / 1e6
+        if np.all(~np.isfinite(pm)) or case["scene"]["kind"] == "suction":
+            return
+        fig, ax = plt.subplots(figsize=(6, 4.2))
+        ax.plot(eps, pm, "-", label="mean liquid pressure")
+        ax.plot(eps, np.array([r["p_min"] for r in self.rows]) / 1e6, "-", lw=0.8, label="minimum liquid pressure")
+        pc = np.array([r["p_c_max"] for r in self.rows]) / 1e6
+        if np.any(np.isfinite(pc)):
+            ax.plot(eps, pc, "--", label="p_c,max = p_a - 3.2/h_max")
+        if init_strain is not None:
+            ax.axvline(init_strain, color="r", ls=":", label="first tear")
+        ax.set_xlabel("strain [-]")
+        ax.set_ylabel("pressure [MPa]")
+        ax.set_title(f"Liquid pressure and cavitation pressure ({case.name})")
+        ax.legend()
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out / "fig6_pressure_strain.png", dpi=120)
+        plt.close(fig)
+
+
+def _write_fields(out, ms, loop, res, strain, name=None):
+    net = ms.network
+    tag = name or f"fields_strain{strain:.4f}"
+    cell = {"width_m": loop.width[net.tri_channel], "torn": res.torn[net.tri_channel].astype(float),
+            "pressure_Pa": res.p_channel[net.tri_channel]}
+    point = {"pressure_Pa": res.p_nodal} if res.p_nodal is not None else None
+    write_network_xdmf(out / f"{tag}.xdmf", net, cell, point)
