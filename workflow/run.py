@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     c = sub.add_parser("check", help="validate a case file without running it")
     c.add_argument("case")
     c.add_argument("--set", dest="overrides", nargs="*", default=[])
-    sub.add_parser("fig4", help="draw Fig. 4: K Ss^2 against gs with Carman-Kozeny").add_argument(
+    sub.add_parser("fig4", help="draw Fig. 4 (cases/fig4.toml): K Ss^2 against gs with Carman-Kozeny").add_argument(
         "--set", dest="overrides", nargs="*", default=[])
     args = ap.parse_args(argv)
     try:

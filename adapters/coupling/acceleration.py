@@ -2,7 +2,8 @@
 
 Residual r_k = H(x_k) - x_k. Schemes (as preCICE names them):
 - constant:  x_{k+1} = x_k + w r_k
-- aitken:    w_k = -w_{k-1} r_{k-1}.(r_k - r_{k-1}) / |r_k - r_{k-1}|^2, first w_0 = w (Irons-Tuck)
+- aitken:    w_k = -w_{k-1} r_{k-1}.(r_k - r_{k-1}) / |r_k - r_{k-1}|^2 (Irons-Tuck); each increment starts
+             from min(w, |last w_k|)
 - iqn-ils:   columns V_i = r_k - r_i, W_i = H(x_k) - H(x_i) of this increment's iterates;
              alpha = argmin |V alpha + r_k| (QR), x_{k+1} = H(x_k) + W alpha; first step constant.
              Columns from previous increments are reused (``reuse`` increments), the oldest dropped
@@ -40,8 +41,11 @@ class Aitken(Accelerator):
     name = "aitken"
 
     def start_increment(self):
+        # start from the last factor found (bounded by the initial one): for a stiff problem it is the
+        # right scale, the initial relaxation is not
         self.r_old = None
-        self.w = self.omega
+        last = getattr(self, "w", None)
+        self.w = self.omega if last is None else min(self.omega, abs(last))
 
     def next(self, x, hx):
         r = hx - x

@@ -39,7 +39,11 @@ from .acceleration import converged, make_accelerator
 
 
 class CouplingDiverged(RuntimeError):
-    pass
+    """An increment failed; ``tears`` counts the channels the failed attempt had torn."""
+
+    def __init__(self, message: str, tears: int = 0):
+        super().__init__(message)
+        self.tears = tears
 
 
 @dataclass
@@ -97,6 +101,7 @@ class IncrementLoop:
             self.area = ms.tess.facet_area[ms.channels.facet]
         self.compressible = case["effects"]["compressibility"]
         self.h_closed = case["flow"]["h_closed_fraction"] * float(ms.channels.half_width.mean())
+        self.p_limit = case["material"]["K_l"]     # a liquid pressure beyond the bulk modulus is nonsense
 
     # --- flow half of the operator --------------------------------------------------------------
     def flow_pressure(self, width, wdot, torn, dt):
@@ -186,23 +191,30 @@ class IncrementLoop:
         self.acc.start_increment()
         residuals = []
         n_new = 0
-        k = 0
+        k = 0            # iterations of this round (a round ends when tears change the operator)
+        total = 0
         first = True
         while True:
             if not first:
                 mech.restore()
             first = False
             st = mech.advance(self.mech_input(self.expand(x, lab), torn), torn, dt)
+            if st.kinetic_max > max(st.elastic, 1e-300):
+                raise CouplingDiverged(f"the mechanics lost equilibrium (non-affine kinetic energy "
+                                       f"{st.kinetic_max:.3e} J > elastic {st.elastic:.3e} J)", n_new)
             wdot = (st.width - w_start) / dt
             pc, p_nodal = self.flow_pressure(st.width, wdot, torn, dt)
             hx = self.cluster_mean(pc, lab, m)
             if not (np.all(np.isfinite(hx)) and np.all(np.isfinite(p_nodal))):
-                raise CouplingDiverged("non-finite pressure in the coupling iterations")
+                raise CouplingDiverged("non-finite pressure in the coupling iterations", n_new)
+            if np.abs(p_nodal).max() > self.p_limit and k > 0:
+                raise CouplingDiverged(f"unphysical liquid pressure {np.abs(p_nodal).max():.3e} Pa (> K_l)", n_new)
             x_new = self.acc.next(x, hx)
             ok, rel, rms = converged(x, x_new if self.acc.name != "constant" else hx, self.cp["rel_tol"],
                                      self.cp["abs_tol"])
             residuals.append(rel)
             k += 1
+            total += 1
             if ok:
                 # the uniform part of the field is the converged cluster pressure; the flow gives the rest
                 pc = np.where(lab >= 0, pc - self.expand(hx, lab) + self.expand(x_new, lab), pc)
@@ -214,17 +226,18 @@ class IncrementLoop:
                         lab_new, m = self.clusters(st.width, torn)
                         x = self.cluster_mean(pc, lab_new, m)
                         lab = lab_new
-                        self.acc.forget()
+                        self.acc.start_increment()
+                        k = 0
                         continue
                 p_nodal = self._shift_nodal(p_nodal, lab, x_new - hx)
                 break
             if k >= self.cp["max_iterations"]:
                 raise CouplingDiverged(f"coupling did not converge in {k} iterations (last change "
-                                       f"{rel:.3e} relative, {rms:.3e} Pa RMS)")
+                                       f"{rel:.3e} relative, {rms:.3e} Pa RMS)", n_new)
             x = x_new
         hx = pc
         self.torn = torn
         self.width = st.width
         self.p_channel = hx
         self.p_nodal = p_nodal
-        return IncrementResult(dt, st, hx.copy(), p_nodal.copy(), torn.copy(), n_new, k, residuals)
+        return IncrementResult(dt, st, hx.copy(), p_nodal.copy(), torn.copy(), n_new, total, residuals)

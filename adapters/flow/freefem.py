@@ -64,12 +64,14 @@ class FreeFemFlow(FlowSolver):
         ])
         self.proc.write(msg)
         n = self.n_nodes
-        raw = self.proc.read(8 + 8 * n + 8 + 16)
+        raw = self.proc.read(8 + 8 * n + 8 + 32)
         cnt = struct.unpack_from("=q", raw, 0)[0]
         if cnt != n:
             raise SolverDied(f"FreeFEM returned {cnt} pressures for {n} nodes")
         p = np.frombuffer(raw, dtype=np.float64, count=n, offset=8).copy()
-        status = np.frombuffer(raw, dtype=np.float64, count=2, offset=8 + 8 * n + 8)
+        status = np.frombuffer(raw, dtype=np.float64, count=4, offset=8 + 8 * n + 8)
+        self.last_iterations = int(status[1])
+        self.last_times = (float(status[2]), float(status[3]))   # FreeFEM-side assembly, solve [s]
         if status[0] != 0:
             raise SolverDied("FreeFEM: the conjugate-gradient solve did not converge")
         if not np.all(np.isfinite(p)):

@@ -6,6 +6,7 @@ started; the only channel is a pair of named pipes in a private directory.
 """
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
@@ -24,14 +25,17 @@ class YadeMechanics(MechanicsSolver):
     name = "yade"
 
     def __init__(self, scene: MechScene, material: dict, mech: dict, dt_step: float, damping: float,
-                 mass_factor: float, h_min: float):
+                 mass_factor: float, h_min: float, threads: int = 1):
         if not YADE_LIB.is_dir() or shutil.which(YADE_PY) is None:
             raise SolverDied("YADE is not installed (Debian package yade): run `make setup`")
         self.scene = scene
         self.dt_step = dt_step
         self.viscoplastic = bool(mech.get("viscoplasticity", True))
+        # one OpenMP thread: YADE's parallel loops busy-wait, and at these sizes threads only contend
+        # with the flow solver and with other runs (measured: 1000 steps from 1.1 s to 23 s)
+        env = dict(os.environ, OMP_NUM_THREADS=str(threads))
         self.proc = SolverProcess("YADE", lambda p: [YADE_PY, str(SERVER), "--in", str(p.to_child),
-                                                     "--out", str(p.from_child)], cwd=SERVER.parent)
+                                                     "--out", str(p.from_child)], cwd=SERVER.parent, env=env)
         self.proc.open_pipes(child_reads_first=True)
         params = np.array([material["E"], material["nu"], material["E_c"], material["k_s"], material["n"],
                            material["m"], h_min, dt_step, damping, mass_factor, material["rho_s"]])

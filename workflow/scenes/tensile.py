@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from adapters.coupling import IncrementLoop
+from adapters.coupling import CouplingDiverged, IncrementLoop
 from adapters.mechanics import increment_time
 
 from ..output import plot_network, write_json, write_network_xdmf
@@ -47,10 +47,23 @@ def run(ctx) -> dict:
     bar = tqdm(total=mech_cfg["max_strain"], unit="strain", bar_format="{l_bar}{bar}| {n:.4f}/{total:.4f} {postfix}",
                disable=None)
     status = "max_strain"
+    unstable = 0
+    tear_increment = np.full(len(ms.channels.half_width), -1)
     try:
         while strain < mech_cfg["max_strain"] - 1e-12:
             dt = min(dt0, (mech_cfg["max_strain"] - strain) / rate)
-            res = loop.step(dt)
+            try:
+                res = loop.step(dt)
+            except CouplingDiverged as exc:
+                # a cascade tearing a large part of the network in one increment is the bulk fracture
+                # itself (unstable crack growth): the RVE has no equilibrium after it
+                if kind == "tensile" and sigma_max > 0 and exc.tears >= max(5, 0.1 * len(ms.channels.half_width)):
+                    status = "fractured (unstable crack growth)"
+                    log.say(f"unstable crack growth at strain {strain:.4f}: {exc.tears} channels tore in one "
+                            f"increment and the grains lost equilibrium ({exc}); the run ends here")
+                    unstable = exc.tears
+                    break
+                raise
             st = res.state
             strain = st.time * rate
             sigma = st.stress(scene, face)
@@ -61,20 +74,24 @@ def run(ctx) -> dict:
                      p_c_max=pcm, n_torn=int(res.torn.sum()), iterations=res.iterations, halvings=res.halvings,
                      kinetic=st.kinetic_max, elastic=st.elastic, stress_y=st.stress(scene, 3) if scene.blocked[:, 1].any() else np.nan,
                      residuals=res.residuals, max_overlap=float(st.overlap.max()) if len(st.overlap) else 0.0)
+            tear_increment[res.torn & (tear_increment < 0)] = len(hist.rows) - 1
             if res.torn.any() and init_strain is None:
                 init_strain = strain
             if sigma > sigma_max:
                 sigma_max, eps_at_max = sigma, strain
             bar.set_postfix_str(f"stress {sigma / 1e6:7.3f} MPa, it {res.iterations}, torn {int(res.torn.sum())}")
+            if len(hist.rows) % 10 == 0 or res.new_tears or res.halvings:
+                log.say(f"strain {strain:.4f}: stress {sigma / 1e6:.3f} MPa, mean p {hist.rows[-1]['p_mean'] / 1e6:.3f} MPa, "
+                        f"{int(res.torn.sum())} torn (+{res.new_tears}), {res.iterations} iterations, {res.halvings} halvings")
             bar.update(strain - bar.n)
             while field_strains and strain >= field_strains[0] - 1e-12:
                 _write_fields(out, ms, loop, res, field_strains.pop(0))
             if kind == "tensile" and sigma_max > 0 and sigma < fracture_frac * sigma_max and strain > eps_at_max:
-                status = "fractured"
+                status = "fractured (stress below fracture_stress_fraction of sigma_max)"
                 break
     finally:
         bar.close()
-        hist.write(out / "history.h5")
+        hist.write(out / "history.h5", tear_increment=tear_increment)
     _write_fields(out, ms, loop, res, strain, name="fields_final")
     if case["output"]["png"]:
         hist.plots(out, case, init_strain)
@@ -91,6 +108,7 @@ def run(ctx) -> dict:
         "quasi_static": bool(max(ke_ratio) <= mech_cfg["ke_ratio_max"]) if ke_ratio else True,
         "max_overlap_over_h": float(max(r["max_overlap"] for r in hist.rows) / ms.channels.half_width.mean()),
         "end": status,
+        "tears_in_unstable_increment": unstable,
         "dem_steps_per_increment": mech_cfg["steps_per_increment"],
     }
     if kind == "suction":
@@ -136,11 +154,13 @@ class History:
     def add(self, **row):
         self.rows.append(row)
 
-    def write(self, path):
+    def write(self, path, **extra):
         import h5py
         if not self.rows:
             return
         with h5py.File(path, "w") as f:
+            for key, value in extra.items():
+                f[key] = value
             for key in self.rows[0]:
                 if key == "residuals":
                     flat = np.concatenate([np.asarray(r["residuals"], float) for r in self.rows]) if self.rows else []

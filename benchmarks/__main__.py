@@ -1,0 +1,137 @@
+"""make bench [BENCH="flow mechanics coupling"]: timings into results/bench/ (JSON + a Markdown table).
+
+flow:      per solve at N = 1000 and 8000 grains (the paper's 100 um grains): FreeFEM assembly, solve and
+           exchange overhead (wall time minus FreeFEM's own clock), scipy assembly + solve; CG and direct.
+mechanics: ms per DEM step and s per 1e-4 strain at N = 100, 500, 1000 (lumped model), cost exponent.
+coupling:  wall time and iterations of the gs094 scene to a strain of 0.005 with each accelerator.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+OUT = Path("results") / "bench"
+
+
+def _case(n, extra=()):
+    from workflow.config import build_case
+    L = 1e-4 * n ** (1 / 3)
+    return build_case({"geometry": {"n_grains": n, "box": [L, L, L], "seed": 1},
+                       "solidification": {"target_gs": 0.9}}, list(extra))
+
+
+def bench_flow(sizes=(1000, 8000), repeats=3):
+    from adapters.flow import make_flow_solver
+    from workflow.scenes.permeability import problem_of
+    from workflow.solidification import solidify
+    rows = []
+    for n in sizes:
+        case = _case(n, ["scene.kind=\"permeability\"", "effects.flow=true", "flow.bc_z_min=\"flux\"",
+                         "flow.value_z_min=1e-4", "flow.bc_z_max=\"pressure\""])
+        ms = solidify(case)
+        prob = problem_of(case, ms)
+        ref = None
+        for solver in ("freefem", "scipy"):
+            for linear in ("cg", "direct"):
+                if n >= 8000 and solver == "scipy" and linear == "direct":
+                    continue            # SuperLU fill-in: minutes and GBs, not a contender
+                s = make_flow_solver(solver, ms.network, case["geometry"]["box"], linear, 1e-10)
+                walls, inner = [], []
+                p = None
+                for _ in range(repeats):
+                    t = time.perf_counter()
+                    p = s.solve(prob)
+                    walls.append(time.perf_counter() - t)
+                    if solver == "freefem":
+                        inner.append(sum(s.last_times))
+                s.close()
+                if ref is None:
+                    ref = p
+                row = {"n_grains": n, "n_nodes": int(ms.network.n_nodes), "solver": solver, "linear": linear,
+                       "wall_s": float(np.median(walls)),
+                       "rel_diff_vs_first": float(np.abs(p - ref).max() / np.abs(ref).max())}
+                if solver == "freefem":
+                    row["freefem_inside_s"] = float(np.median(inner))
+                    row["exchange_overhead_ms"] = 1e3 * float(np.median(np.array(walls) - np.array(inner)))
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+    return rows
+
+
+def bench_mechanics(sizes=(100, 500, 1000), steps=200):
+    from adapters.mechanics import make_mechanics_solver
+    from workflow.solidification import solidify
+    rows = []
+    for n in sizes:
+        case = _case(n, ["solidification.target_gs=0.94", "effects.deformation=true",
+                         f"mechanics.steps_per_increment={steps}", "mechanics.strain_increment=1e-5"])
+        ms = solidify(case)
+        mech = make_mechanics_solver(case, ms)
+        C = len(ms.channels.half_width)
+        dt = case["mechanics"]["strain_increment"] / case["mechanics"]["strain_rate"]
+        mech.advance(np.zeros(C), np.zeros(C, bool), dt)
+        t = time.perf_counter()
+        mech.advance(np.zeros(C), np.zeros(C, bool), dt)
+        wall = time.perf_counter() - t
+        mech.close()
+        ms_step = 1e3 * wall / steps
+        # production setting: steps_per_increment = 1000 DEM steps per 5e-4 strain
+        rows.append({"n_grains": n, "ms_per_step": ms_step, "s_per_1e-4_strain": ms_step * 1e-3 * 1000 * (1e-4 / 5e-4)})
+        print(json.dumps(rows[-1]), flush=True)
+    if len(rows) > 1:
+        x = np.log([r["n_grains"] for r in rows])
+        y = np.log([r["ms_per_step"] for r in rows])
+        expo = float(np.polyfit(x, y, 1)[0])
+        for r in rows:
+            r["cost_exponent"] = expo
+    return rows
+
+
+def bench_coupling(strain=0.005):
+    from workflow.config import load_case
+    from workflow.run import run_case
+    rows = []
+    for acc in ("aitken", "iqn-ils"):
+        case = load_case("gs094", [f"coupling.acceleration=\"{acc}\"", f"mechanics.max_strain={strain}",
+                                   "output.png=false", "output.fields_at_strains=[]",
+                                   f"output.directory=\"{OUT / 'runs' / acc}\""])
+        s = run_case(case)
+        rows.append({"acceleration": acc, "wall_s": s["wall_s"], "iterations_mean": s["coupling_iterations_mean"],
+                     "iterations_max": s["coupling_iterations_max"], "stress_at_end_Pa": s["stress_xx_Pa"]})
+        print(json.dumps(rows[-1]), flush=True)
+    return rows
+
+
+def table(rows):
+    if not rows:
+        return ""
+    keys = list(rows[0])
+    for r in rows:
+        for k in r:
+            if k not in keys:
+                keys.append(k)
+    fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
+    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    lines += ["| " + " | ".join(fmt(r.get(k, "")) for k in keys) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def main(argv):
+    which = argv or ["flow", "mechanics", "coupling"]
+    OUT.mkdir(parents=True, exist_ok=True)
+    report = [f"# Benchmarks ({time.strftime('%Y-%m-%d %H:%M')}, {__import__('os').cpu_count()} cores)"]
+    for name in which:
+        rows = {"flow": bench_flow, "mechanics": bench_mechanics, "coupling": bench_coupling}[name]()
+        (OUT / f"{name}.json").write_text(json.dumps(rows, indent=2))
+        report += [f"\n## {name}\n", table(rows)]
+    (OUT / "README.md").write_text("\n".join(report) + "\n")
+    print("\n".join(report))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,71 @@
+"""A tiny coupled tensile test end to end with the real YADE and FreeFEM: physical outcomes."""
+import h5py
+import numpy as np
+import pytest
+
+from workflow.config import load_case
+from workflow.run import run_case
+
+pytestmark = [pytest.mark.yade, pytest.mark.freefem]
+
+TINY = ["geometry.n_grains=40", "geometry.box=[3.42e-4,3.42e-4,3.42e-4]", "geometry.seed=4",
+        "mechanics.strain_increment=2e-3", "mechanics.max_strain=0.04", "output.png=false",
+        "output.fields_at_strains=[]"]
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    import os
+    d = tmp_path_factory.mktemp("coupled")
+    cwd = os.getcwd()
+    os.chdir(d)
+    try:
+        case = load_case("gs094", TINY)
+        summary = run_case(case)
+    finally:
+        os.chdir(cwd)
+    out = d / "results" / "gs094"
+    with h5py.File(out / "history.h5") as f:
+        hist = {k: f[k][:] for k in f}
+    return case, summary, hist, out
+
+
+def test_runs_to_the_end_with_every_increment_converged(tiny):
+    case, s, hist, out = tiny
+    assert s["status"] == "ok"
+    assert s["solvers_started"] == ["mechanics:yade", "flow:freefem"]
+    assert np.all(hist["iterations"] < case["coupling"]["max_iterations"])
+    assert s["end"].startswith("fractured") or s["end"] == "max_strain"
+
+
+def test_pressure_falls_as_strain_grows_before_the_first_tear(tiny):
+    case, s, hist, out = tiny
+    intact = hist["n_torn"] == 0
+    p = hist["p_mean"][intact]
+    assert len(p) >= 2 and p[0] < 0
+    assert np.all(np.diff(p) < 0)
+
+
+def test_first_tear_is_connected_to_a_free_face_and_torn_channels_carry_pa(tiny):
+    case, s, hist, out = tiny
+    assert s["n_torn_channels"] > 0 and s["crack_initiation_strain"] is not None
+    order = hist["tear_increment"]
+    first = np.nonzero(order == order[order >= 0].min())[0]
+    # independently of the failure module: channels owning a network edge on y = Ly or z = Lz
+    with h5py.File(out / "geometry.h5") as g:
+        tri = g["network/triangles"][:]
+        owner = g["network/triangle_channel"][:]
+        edges = np.sort(g["network/boundary_edges"][:], axis=1)
+        label = g["network/boundary_edge_label"][:]
+    free_edges = {tuple(e) for e, lab in zip(edges.tolist(), label) if lab in (4, 6)}
+    on_free = set()
+    for t, c in zip(tri.tolist(), owner):
+        for a, b in ((t[0], t[1]), (t[1], t[2]), (t[0], t[2])):
+            if (min(a, b), max(a, b)) in free_edges:
+                on_free.add(int(c))
+    assert on_free & set(first.tolist())
+    import meshio
+    m = meshio.read(out / "fields_final.xdmf")
+    torn = m.cell_data["torn"][0] > 0.5
+    assert torn.any()
+    assert np.all(m.cell_data["pressure_Pa"][0][torn] == case["material"]["p_a"])
