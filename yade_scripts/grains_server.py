@@ -249,8 +249,13 @@ class Scene:
         du = (x[b] - self.x0[b]) - (x[a] - self.x0[a])
         opening = np.einsum("ij,ij->i", du, self.normal0)
         width = np.maximum(2 * self.h0 + opening, 0.0)
-        fn = np.array([i.phys.normalForce.norm() for i in self.In])
-        fs = np.array([i.phys.shearForce.norm() for i in self.Is])
+        # contact forces on grain b of each channel (YADE applies +F on id2, -F on id1)
+        sgn_n = np.array([1.0 if i.id2 == self.mem_n[b] else -1.0 for i, b in zip(self.In, self.pairs[:, 1])])
+        sgn_s = np.array([1.0 if i.id2 == self.mem_s[b] else -1.0 for i, b in zip(self.Is, self.pairs[:, 1])])
+        Fn = np.array([tuple(i.phys.normalForce) for i in self.In]).reshape(-1, 3) * sgn_n[:, None]
+        Fs = np.array([tuple(i.phys.shearForce) for i in self.Is]).reshape(-1, 3) * sgn_s[:, None]
+        fn = np.linalg.norm(Fn, axis=1)
+        fs = np.linalg.norm(Fs, axis=1)
         overlap = np.array([max(0.0, i.geom.penetrationDepth - i.phys.initD) for i in self.In])
         # total force on each grain (both members + pressure), summed over the blocked grains per face
         F = np.zeros((self.N, 3))
@@ -258,7 +263,7 @@ class Scene:
             F[i] = np.array(tuple(O.forces.f(self.mem_n[i]))) + np.array(tuple(O.forces.f(self.mem_s[i])))
         F += self.permF
         el = self.elastic()
-        return [width, fn, fs, overlap, F, x, np.array([ke_max, el, self.time])]
+        return [width, fn, fs, overlap, F, x, np.array([ke_max, el, self.time]), Fn + Fs]
 
     def save(self):
         self.O.saveTmp("increment")

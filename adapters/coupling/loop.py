@@ -13,7 +13,8 @@ iterating on every channel pressure is not smooth enough to converge; on cluster
 One increment dt:
   save mechanics state; x_0 = cluster pressures of the last increment
   repeat: restore state, mechanics.advance(x_k) -> w, wdot
-          flow: div(2h^3/(3 mu) grad p) = wdot + (2h/K_l)(p - p_start)/dt on intact wet channels
+          flow: div(2h^3/(3 mu) grad p) = wdot + (2h/K_l)(p - p_start)/dt on intact wet channels,
+                p <= p_a on the crack front (nodes shared with torn channels: liquid expelled into the crack)
           H(x_k) = area-weighted mean of p over each cluster; x_{k+1} = accelerator(x_k, H(x_k))
           converged when the update |x_{k+1} - x_k| is below rel_tol |x_{k+1}| or abs_tol (RMS)
           (constant relaxation: the residual |H(x_k) - x_k| instead). With a gain of ~1e5 the residual
@@ -41,9 +42,10 @@ from .acceleration import converged, make_accelerator
 class CouplingDiverged(RuntimeError):
     """An increment failed; ``tears`` counts the channels the failed attempt had torn."""
 
-    def __init__(self, message: str, tears: int = 0):
+    def __init__(self, message: str, tears: int = 0, reason: str = "iterations"):
         super().__init__(message)
         self.tears = tears
+        self.reason = reason      # "iterations" | "equilibrium" (the DEM lost static equilibrium) | "pressure"
 
 
 @dataclass
@@ -57,6 +59,7 @@ class IncrementResult:
     iterations: int
     residuals: list = field(default_factory=list)   # relative residual per iteration
     halvings: int = 0
+    p_mech: np.ndarray | None = None   # (C,) relative pressure the mechanics carried [Pa]
 
 
 def channel_mean_operator(network, n_channels: int) -> sp.csr_matrix:
@@ -111,9 +114,29 @@ class IncrementLoop:
         prob = FlowProblem(h=h_tri, source=wdot[net.tri_channel], p_old=self.p_nodal, mu=mat["mu_l"], K_l=mat["K_l"],
                            inv_dt=(1.0 / dt) if self.compressible else 0.0, bc_type=self._bc_types(),
                            bc_value=self._bc_values(), torn=torn[net.tri_channel], h_closed=self.h_closed)
-        prob.held = isolated_nodes(net, prob)
+        base = isolated_nodes(net, prob)
         prob.held_value = np.full(net.n_nodes, self.p_a)
-        p = self.flow.solve(prob)
+        # crack front: nodes shared by a torn and an intact wet triangle. The liquid meets the air of
+        # the crack there through a meniscus, which holds suction (up to the failure criterion) but no
+        # over-pressure: liquid pushed above p_a is expelled into the crack. Active set: hold front
+        # nodes with p > p_a at p_a and solve again (monotone, a few passes).
+        tri_torn = torn[net.tri_channel]
+        front = np.zeros(net.n_nodes, dtype=bool)
+        if tri_torn.any():
+            in_torn = np.zeros(net.n_nodes, dtype=bool)
+            in_torn[net.triangles[tri_torn].ravel()] = True
+            wet = (h_tri > self.h_closed) & ~tri_torn
+            in_wet = np.zeros(net.n_nodes, dtype=bool)
+            in_wet[net.triangles[wet].ravel()] = True
+            front = in_torn & in_wet
+        extra = np.zeros(net.n_nodes, dtype=bool)
+        for _ in range(20):
+            prob.held = base | extra
+            p = self.flow.solve(prob)
+            over = front & ~extra & (p > self.p_a)
+            if not over.any():
+                break
+            extra |= over
         pc = self.P @ p
         pc[torn] = self.p_a
         return pc, p
@@ -172,7 +195,8 @@ class IncrementLoop:
             except CouplingDiverged as exc:
                 if halvings >= self.cp["max_halvings"]:
                     raise CouplingDiverged(f"{exc}; gave up after {halvings} halvings of the increment "
-                                           f"(coupling.max_halvings = {self.cp['max_halvings']})") from None
+                                           f"(coupling.max_halvings = {self.cp['max_halvings']})", exc.tears,
+                                           exc.reason) from None
                 self.mech.restore()
                 halvings += 1
                 dt /= 2
@@ -180,9 +204,10 @@ class IncrementLoop:
     def _try(self, dt: float) -> IncrementResult:
         mech = self.mech
         if self.flow is None:
-            st = mech.advance(self.mech_input(self.p_channel, self.torn), self.torn, dt)
+            p_mech = self.mech_input(self.p_channel, self.torn)
+            st = mech.advance(p_mech, self.torn, dt)
             self.width = st.width
-            return IncrementResult(dt, st, self.p_channel.copy(), None, self.torn.copy(), 0, 1, [])
+            return IncrementResult(dt, st, self.p_channel.copy(), None, self.torn.copy(), 0, 1, [], p_mech=p_mech)
         mech.save()
         w_start = self.width.copy()
         torn = self.torn.copy()
@@ -198,17 +223,19 @@ class IncrementLoop:
             if not first:
                 mech.restore()
             first = False
-            st = mech.advance(self.mech_input(self.expand(x, lab), torn), torn, dt)
+            p_mech = self.mech_input(self.expand(x, lab), torn)
+            st = mech.advance(p_mech, torn, dt)
             if st.kinetic_max > max(st.elastic, 1e-300):
                 raise CouplingDiverged(f"the mechanics lost equilibrium (non-affine kinetic energy "
-                                       f"{st.kinetic_max:.3e} J > elastic {st.elastic:.3e} J)", n_new)
+                                       f"{st.kinetic_max:.3e} J > elastic {st.elastic:.3e} J)", n_new, "equilibrium")
             wdot = (st.width - w_start) / dt
             pc, p_nodal = self.flow_pressure(st.width, wdot, torn, dt)
             hx = self.cluster_mean(pc, lab, m)
             if not (np.all(np.isfinite(hx)) and np.all(np.isfinite(p_nodal))):
-                raise CouplingDiverged("non-finite pressure in the coupling iterations", n_new)
+                raise CouplingDiverged("non-finite pressure in the coupling iterations", n_new, "pressure")
             if np.abs(p_nodal).max() > self.p_limit and k > 0:
-                raise CouplingDiverged(f"unphysical liquid pressure {np.abs(p_nodal).max():.3e} Pa (> K_l)", n_new)
+                raise CouplingDiverged(f"unphysical liquid pressure {np.abs(p_nodal).max():.3e} Pa (> K_l)", n_new,
+                                       "pressure")
             x_new = self.acc.next(x, hx)
             ok, rel, rms = converged(x, x_new if self.acc.name != "constant" else hx, self.cp["rel_tol"],
                                      self.cp["abs_tol"])
@@ -240,4 +267,4 @@ class IncrementLoop:
         self.width = st.width
         self.p_channel = hx
         self.p_nodal = p_nodal
-        return IncrementResult(dt, st, hx.copy(), p_nodal.copy(), torn.copy(), n_new, total, residuals)
+        return IncrementResult(dt, st, hx.copy(), p_nodal.copy(), torn.copy(), n_new, total, residuals, p_mech=p_mech)

@@ -79,6 +79,25 @@ class MechState:
     kinetic_max: float         # [J] largest fluctuating kinetic energy sampled in the increment
     elastic: float             # [J]
     time: float                # [s]
+    contact_force_b: np.ndarray | None = None   # (C, 3) contact + shear force on grain b of each channel [N]
+
+    def grain_stress(self, scene: MechScene, p_rel: np.ndarray) -> np.ndarray:
+        """Love-Weber stress of each grain (N, 3, 3) [Pa] from the channel forces acting on it.
+
+        sigma_g = (1/V_g) sum_c sym(F_c,g (x) (x_c - x_g)), F_c,g = contact + shear + pressure force of
+        channel c on grain g, x_c its facet centroid (tension positive).
+        """
+        a, b = scene.pairs[:, 0], scene.pairs[:, 1]
+        fp_a = -(p_rel * scene.area)[:, None] * scene.normal          # pressure force on a
+        f_b = self.contact_force_b - fp_a                              # on b: contact + (+p A n)
+        f_a = -self.contact_force_b + fp_a
+        x = self.positions
+        S = np.zeros((len(x), 3, 3))
+        np.add.at(S, a, np.einsum("ci,cj->cij", f_a, scene.centroid - x[a]))
+        np.add.at(S, b, np.einsum("ci,cj->cij", f_b, scene.centroid - x[b]))
+        S = 0.5 * (S + S.transpose(0, 2, 1)) / scene.vol[:, None, None]
+        return S
+
 
     def reaction(self, scene: MechScene, face: int) -> float:
         """Force the support of ``face`` exerts along its outward normal [N] (tension positive)."""
@@ -116,3 +135,8 @@ class MechanicsSolver:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def von_mises(S: np.ndarray) -> np.ndarray:
+    dev = S - np.trace(S, axis1=1, axis2=2)[:, None, None] * np.eye(3) / 3
+    return np.sqrt(1.5 * np.einsum("gij,gij->g", dev, dev))

@@ -60,8 +60,8 @@ class YadeMechanics(MechanicsSolver):
         relax_dt = dt if (relax and self.viscoplastic) else 0.0
         out = self._call("advance", [np.asarray(p_rel, float), np.asarray(torn, bool),
                                      np.array([n_steps, relax_dt, 10.0])])
-        width, fn, fs, overlap, F, x, misc = out
-        st = MechState(width, fn, fs, overlap, F, x, float(misc[0]), float(misc[1]), float(misc[2]))
+        width, fn, fs, overlap, F, x, misc, fc = out
+        st = MechState(width, fn, fs, overlap, F, x, float(misc[0]), float(misc[1]), float(misc[2]), fc)
         for name in ("width", "grain_force"):
             if not np.all(np.isfinite(getattr(st, name))):
                 raise FloatingPointError(f"YADE returned non-finite {name}: the DEM step is unstable")

@@ -18,7 +18,9 @@ import numpy as np
 from adapters.coupling import CouplingDiverged, IncrementLoop
 from adapters.mechanics import increment_time
 
-from ..output import plot_network, write_json, write_network_xdmf
+from adapters.mechanics.base import von_mises
+
+from ..output import write_network_xdmf
 
 
 def run(ctx) -> dict:
@@ -49,18 +51,23 @@ def run(ctx) -> dict:
     status = "max_strain"
     unstable = 0
     tear_increment = np.full(len(ms.channels.half_width), -1)
+    vm_hist, torn_hist = [], []
     try:
         while strain < mech_cfg["max_strain"] - 1e-12:
             dt = min(dt0, (mech_cfg["max_strain"] - strain) / rate)
             try:
                 res = loop.step(dt)
             except CouplingDiverged as exc:
-                # a cascade tearing a large part of the network in one increment is the bulk fracture
-                # itself (unstable crack growth): the RVE has no equilibrium after it
-                if kind == "tensile" and sigma_max > 0 and exc.tears >= max(5, 0.1 * len(ms.channels.half_width)):
+                # unstable crack growth ends the test: a cascade tearing a large part of the network in one
+                # increment, or the grains losing static equilibrium once tearing has begun and the stress
+                # is past its maximum (the quasi-static solution no longer exists)
+                big_cascade = exc.tears >= max(5, 0.1 * len(ms.channels.half_width))
+                lost = (exc.reason == "equilibrium" and loop.torn.any()
+                        and hist.rows and hist.rows[-1]["stress"] < 0.8 * sigma_max)
+                if kind == "tensile" and sigma_max > 0 and (big_cascade or lost):
                     status = "fractured (unstable crack growth)"
-                    log.say(f"unstable crack growth at strain {strain:.4f}: {exc.tears} channels tore in one "
-                            f"increment and the grains lost equilibrium ({exc}); the run ends here")
+                    log.say(f"unstable crack growth at strain {strain:.4f} ({int(loop.torn.sum())} torn, "
+                            f"{exc.tears} more in the failed increment): {exc}; the run ends here")
                     unstable = exc.tears
                     break
                 raise
@@ -75,6 +82,8 @@ def run(ctx) -> dict:
                      kinetic=st.kinetic_max, elastic=st.elastic, stress_y=st.stress(scene, 3) if scene.blocked[:, 1].any() else np.nan,
                      residuals=res.residuals, max_overlap=float(st.overlap.max()) if len(st.overlap) else 0.0)
             tear_increment[res.torn & (tear_increment < 0)] = len(hist.rows) - 1
+            vm_hist.append(von_mises(st.grain_stress(scene, res.p_mech)))
+            torn_hist.append(res.torn.copy())
             if res.torn.any() and init_strain is None:
                 init_strain = strain
             if sigma > sigma_max:
@@ -91,10 +100,16 @@ def run(ctx) -> dict:
                 break
     finally:
         bar.close()
-        hist.write(out / "history.h5", tear_increment=tear_increment)
+        extra = {"tear_increment": tear_increment}
+        if vm_hist:
+            extra["grain_von_mises_Pa"] = np.array(vm_hist)
+            extra["torn_channels"] = np.array(torn_hist)
+        hist.write(out / "history.h5", **extra)
     _write_fields(out, ms, loop, res, strain, name="fields_final")
     if case["output"]["png"]:
         hist.plots(out, case, init_strain)
+        if kind == "tensile" and vm_hist:
+            _fig7(out, ms, hist, np.array(vm_hist), np.array(torn_hist), case)
     summary = {
         "grain_model": mech_cfg["grain_model"],
         "strain_rate": rate,
@@ -217,3 +232,44 @@ def _write_fields(out, ms, loop, res, strain, name=None):
             "pressure_Pa": res.p_channel[net.tri_channel]}
     point = {"pressure_Pa": res.p_nodal} if res.p_nodal is not None else None
     write_network_xdmf(out / f"{tag}.xdmf", net, cell, point)
+
+
+def _fig7(out, ms, hist, vm, torn, case):
+    """Fig. 7: von Mises stress of the grains on the channel network, torn channels white, at three
+    strains: (a) the last increment before the first tear (or mid-test), (b) sigma_max, (c) the end."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib import colors
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    stress = np.array([r["stress"] for r in hist.rows])
+    strain = np.array([r["strain"] for r in hist.rows])
+    n_torn = torn.sum(axis=1)
+    first = int(np.argmax(n_torn > 0)) if n_torn.any() else len(stress) // 2
+    picks = [("a", max(first - 1, 0)), ("b", int(np.argmax(stress))), ("c", len(stress) - 1)]
+    net = ms.network
+    pairs = ms.tess.facet_grains[ms.channels.facet]
+    tri = net.points[net.triangles] * 1e6
+    box = np.asarray(case["geometry"]["box"]) * 1e6
+    vmax = float(np.percentile(vm[[i for _, i in picks]], 99)) / 1e6
+    norm = colors.Normalize(vmin=0, vmax=max(vmax, 1e-9))
+    cm = plt.get_cmap("jet")
+    fig = plt.figure(figsize=(15, 5))
+    for k, (label, i) in enumerate(picks):
+        ax = fig.add_subplot(1, 3, k + 1, projection="3d")
+        ch_vm = 0.5 * (vm[i][pairs[:, 0]] + vm[i][pairs[:, 1]]) / 1e6
+        fc = cm(norm(ch_vm[net.tri_channel]))
+        fc[torn[i][net.tri_channel]] = (1, 1, 1, 1)
+        ax.add_collection3d(Poly3DCollection(tri, facecolors=fc, edgecolors="none"))
+        ax.set_xlim(0, box[0])
+        ax.set_ylim(0, box[1])
+        ax.set_zlim(0, box[2])
+        ax.set_title(f"({label}) strain {strain[i]:.4f}, {stress[i] / 1e6:.2f} MPa, {int(n_torn[i])} torn")
+        ax.set_xlabel("x [um]")
+        ax.set_ylabel("y [um]")
+    sm = plt.cm.ScalarMappable(norm=norm, cmap=cm)
+    fig.colorbar(sm, ax=fig.axes, shrink=0.6, label="von Mises stress of the grains [MPa]")
+    fig.suptitle(f"Von Mises stress and torn channels (white), {case.name}")
+    fig.savefig(out / "fig7_von_mises.png", dpi=100)
+    plt.close(fig)
