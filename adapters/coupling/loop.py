@@ -104,7 +104,9 @@ class IncrementLoop:
             self.area = ms.tess.facet_area[ms.channels.facet]
         self.compressible = case["effects"]["compressibility"]
         self.h_closed = case["flow"]["h_closed_fraction"] * float(ms.channels.half_width.mean())
-        self.p_limit = case["material"]["K_l"]     # a liquid pressure beyond the bulk modulus is nonsense
+        # a cluster pressure beyond the bulk modulus is nonsense (local values in near-closed channels,
+        # which the flow cannot feed, may legitimately be extreme: k ~ h^3)
+        self.p_limit = case["material"]["K_l"]
 
     # --- flow half of the operator --------------------------------------------------------------
     def flow_pressure(self, width, wdot, torn, dt):
@@ -233,8 +235,8 @@ class IncrementLoop:
             hx = self.cluster_mean(pc, lab, m)
             if not (np.all(np.isfinite(hx)) and np.all(np.isfinite(p_nodal))):
                 raise CouplingDiverged("non-finite pressure in the coupling iterations", n_new, "pressure")
-            if np.abs(p_nodal).max() > self.p_limit and k > 0:
-                raise CouplingDiverged(f"unphysical liquid pressure {np.abs(p_nodal).max():.3e} Pa (> K_l)", n_new,
+            if len(hx) and np.abs(hx).max() > self.p_limit and k > 0:
+                raise CouplingDiverged(f"unphysical cluster pressure {np.abs(hx).max():.3e} Pa (> K_l)", n_new,
                                        "pressure")
             x_new = self.acc.next(x, hx)
             ok, rel, rms = converged(x, x_new if self.acc.name != "constant" else hx, self.cp["rel_tol"],

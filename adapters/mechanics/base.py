@@ -61,6 +61,8 @@ def build_scene(case, ms) -> MechScene:
             sign = 1.0 if j % 2 == 1 else -1.0
             vimp[on_face[:, j], ax] = sign * mech["strain_rate"] * box[ax]
             pulled = j
+    if not mech["rotations"]:
+        blocked_rot[:] = True
     ch = ms.channels
     f = ch.facet
     return MechScene(pos=t.nuclei.copy(), vol=t.grain_volume.copy(), pairs=t.facet_grains[f].copy(),
