@@ -19,6 +19,19 @@ from pathlib import Path
 _LIVE: "weakref.WeakSet[SolverProcess]" = weakref.WeakSet()
 
 
+class Closable:
+    """A solver handle usable as a context manager: ``close()`` ends whatever it started."""
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
 class SolverDied(RuntimeError):
     """The solver process ended or reported an error; the message says which and why."""
 

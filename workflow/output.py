@@ -126,17 +126,35 @@ def plot_network(path: Path, net, box, values, label: str, title: str, max_trian
         fc[np.asarray(highlight)[keep]] = (1, 1, 1, 1)
     coll = Poly3DCollection(tri[keep] * 1e6, facecolors=fc, edgecolors="none", linewidths=0)
     ax.add_collection3d(coll)
+    box_axes(ax, box, title + note)
+    sm = plt.cm.ScalarMappable(norm=norm, cmap=cm)
+    fig.colorbar(sm, ax=ax, shrink=0.7, label=label)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def box_axes(ax, box, title: str) -> None:
+    """Limits, labels (um) and title of a 3D view of the RVE."""
     ax.set_xlim(0, box[0] * 1e6)
     ax.set_ylim(0, box[1] * 1e6)
     ax.set_zlim(0, box[2] * 1e6)
     ax.set_xlabel("x [um]")
     ax.set_ylabel("y [um]")
     ax.set_zlabel("z [um]")
-    ax.set_title(title + note)
-    sm = plt.cm.ScalarMappable(norm=norm, cmap=cm)
-    fig.colorbar(sm, ax=ax, shrink=0.7, label=label)
+    ax.set_title(title)
+
+
+def finish_plot(fig, ax, path, xlabel: str, ylabel: str, title: str) -> None:
+    """Labels, legend, grid, save and close of a 2D figure."""
+    import matplotlib.pyplot as plt
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend()
+    ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=120)
     plt.close(fig)
 
 

@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from ..process import Closable
+
 BC_CODE = {"closed": 0, "pressure": 1, "flux": 2}
 
 
@@ -53,7 +55,7 @@ class FlowProblem:
             raise ValueError("flow problem: negative channel half-width")
 
 
-class FlowSolver:
+class FlowSolver(Closable):
     """Interface: ``solve(problem) -> nodal pressure``; ``close()`` ends any process it started."""
 
     name = "abstract"
@@ -65,15 +67,6 @@ class FlowSolver:
 
     def solve(self, problem: FlowProblem) -> np.ndarray:  # pragma: no cover - interface
         raise NotImplementedError
-
-    def close(self) -> None:
-        pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 def face_areas(box) -> np.ndarray:
@@ -139,17 +132,53 @@ def channel_fluxes(network, problem: FlowProblem, p: np.ndarray, n_channels: int
     return num / np.sqrt(np.maximum(a_ch, 1e-300))
 
 
+class StiffnessPattern:
+    """Geometry of the P1 stiffness, computed once per network: per triangle G_t,ij = d_i . d_j / (4 A_t)
+    (d_i the edge opposite vertex i) and the CSR pattern, so that K(k) costs one bincount."""
+
+    def __init__(self, network):
+        x = network.points[network.triangles]
+        d = np.stack([x[:, 2] - x[:, 1], x[:, 0] - x[:, 2], x[:, 1] - x[:, 0]], axis=1)  # (T,3,3)
+        area = 0.5 * np.linalg.norm(np.cross(d[:, 0], d[:, 1]), axis=1)
+        self.G = np.einsum("tid,tjd->tij", d, d) / (4 * area)[:, None, None]
+        tri = network.triangles
+        n = network.n_nodes
+        rows = np.repeat(tri, 3, axis=1).ravel()
+        cols = np.tile(tri, (1, 3)).ravel()
+        uniq, self.inv = np.unique(rows.astype(np.int64) * n + cols, return_inverse=True)
+        self.inv = self.inv.reshape(-1)
+        r, c = uniq // n, uniq % n
+        self.indices = c.astype(np.int32)
+        self.indptr = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=n))]).astype(np.int32)
+        self.n = n
+        self.nnz = len(uniq)
+
+    def matrix(self, k_tri: np.ndarray) -> sp.csr_matrix:
+        data = np.bincount(self.inv, weights=(self.G * k_tri[:, None, None]).ravel(), minlength=self.nnz)
+        return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
+
+
 def stiffness(network, k_tri: np.ndarray) -> sp.csr_matrix:
     """P1 stiffness of the surface network: K_ij = sum_t k_t/(4 A_t) d_i . d_j, d_i the edge opposite i."""
-    x = network.points[network.triangles]
-    d = np.stack([x[:, 2] - x[:, 1], x[:, 0] - x[:, 2], x[:, 1] - x[:, 0]], axis=1)  # (T,3,3)
-    area = 0.5 * np.linalg.norm(np.cross(d[:, 0], d[:, 1]), axis=1)
-    ke = np.einsum("tid,tjd->tij", d, d) * (k_tri / (4 * area))[:, None, None]
-    tri = network.triangles
-    rows = np.repeat(tri, 3, axis=1).ravel()
-    cols = np.tile(tri, (1, 3)).ravel()
+    pattern = getattr(network, "_stiffness_pattern", None)
+    if pattern is None:
+        pattern = StiffnessPattern(network)
+        network._stiffness_pattern = pattern
+    return pattern.matrix(k_tri)
+
+
+def operator_parts(network, problem: FlowProblem):
+    """The three pieces of the discrete operator: stiffness K, lumped compressibility m_i [per node]
+    and the source load s_i = int s v [per node], wet triangles only."""
+    wet = wet_mask(problem)
+    K = stiffness(network, np.where(wet, 2 * problem.h ** 3 / (3 * problem.mu), 0.0))
+    third = network.tri_area() / 3
+    tri = network.triangles.ravel()
     n = network.n_nodes
-    return sp.csr_matrix((ke.ravel(), (rows, cols)), shape=(n, n))
+    m = np.bincount(tri, weights=np.repeat(np.where(wet, 2 * problem.h, 0) * third, 3), minlength=n) * (
+        problem.inv_dt / problem.K_l)
+    src = np.bincount(tri, weights=np.repeat(np.where(wet, problem.source, 0) * third, 3), minlength=n)
+    return K, m, src
 
 
 def face_flows(network, problem: FlowProblem, p: np.ndarray, box) -> np.ndarray:
@@ -158,16 +187,7 @@ def face_flows(network, problem: FlowProblem, p: np.ndarray, box) -> np.ndarray:
     For held nodes on a face the reaction r = K p + M (p - p_old) + b_s is the outflow there; for flux
     faces it is the imposed inflow with a minus sign. Their sum is the total volume change rate.
     """
-    wet = wet_mask(problem)
-    k = np.where(wet, 2 * problem.h ** 3 / (3 * problem.mu), 0.0)
-    K = stiffness(network, k)
-    area = network.tri_area()
-    tri = network.triangles
-    n = network.n_nodes
-    src = np.bincount(tri.ravel(), weights=np.repeat(np.where(wet, problem.source, 0) * area / 3, 3),
-                      minlength=n)
-    m = np.bincount(tri.ravel(), weights=np.repeat(np.where(wet, 2 * problem.h, 0) * area / 3, 3),
-                    minlength=n) * problem.inv_dt / problem.K_l
+    K, m, src = operator_parts(network, problem)
     r = K @ p + m * (p - problem.p_old) + src
     out = np.zeros(6)
     qin = inflow_vector(network, problem, box)

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..process import Closable
+
 FACES = ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max")
 
 
@@ -115,7 +117,7 @@ class MechState:
         return self.reaction(scene, face) / (scene.box[others[0]] * scene.box[others[1]])
 
 
-class MechanicsSolver:
+class MechanicsSolver(Closable):
     """Interface: advance(p_rel, torn, dt) -> MechState; save(); restore(); close()."""
 
     name = "abstract"
@@ -128,15 +130,6 @@ class MechanicsSolver:
 
     def restore(self) -> None:
         raise NotImplementedError  # pragma: no cover
-
-    def close(self) -> None:
-        pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 def von_mises(S: np.ndarray) -> np.ndarray:

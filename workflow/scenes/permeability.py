@@ -13,7 +13,7 @@ from adapters.flow import FlowProblem, channel_fluxes, face_flows, isolated_node
 from adapters.flow.base import _edge_owner, wet_mask
 
 from ..config import FACES
-from ..output import plot_network, write_network_xdmf
+from ..output import box_axes, plot_network, write_network_xdmf
 
 
 def problem_of(case, ms) -> FlowProblem:
@@ -109,13 +109,7 @@ def _plot_plates(path, ms, qnorm, box, gs):
     ax = fig.add_subplot(projection="3d")
     ax.add_collection3d(Line3DCollection(seg[keep], linewidths=0.3 + 4.0 * w[keep],
                                          colors=plt.cm.plasma(w[keep])))
-    ax.set_xlim(0, box[0] * 1e6)
-    ax.set_ylim(0, box[1] * 1e6)
-    ax.set_zlim(0, box[2] * 1e6)
-    ax.set_xlabel("x [um]")
-    ax.set_ylabel("y [um]")
-    ax.set_zlabel("z [um]")
-    ax.set_title(f"Channel flow / max (width), gs = {gs:.2f}; {keep.sum()} of {len(w)} channels > 2%")
+    box_axes(ax, box, f"Channel flow / max (width), gs = {gs:.2f}; {keep.sum()} of {len(w)} channels > 2%")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

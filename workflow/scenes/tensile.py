@@ -20,7 +20,7 @@ from adapters.mechanics import increment_time
 
 from adapters.mechanics.base import von_mises
 
-from ..output import write_network_xdmf
+from ..output import box_axes, finish_plot, write_network_xdmf
 
 
 def run(ctx) -> dict:
@@ -94,7 +94,7 @@ def run(ctx) -> dict:
                         f"{int(res.torn.sum())} torn (+{res.new_tears}), {res.iterations} iterations, {res.halvings} halvings")
             bar.update(strain - bar.n)
             while field_strains and strain >= field_strains[0] - 1e-12:
-                _write_fields(out, ms, loop, res, field_strains.pop(0))
+                _write_fields(out, ms, loop, res, field_strains.pop(0), vm=vm_hist[-1])
             if kind == "tensile" and sigma_max > 0 and sigma < fracture_frac * sigma_max and strain > eps_at_max:
                 status = "fractured (stress below fracture_stress_fraction of sigma_max)"
                 break
@@ -105,7 +105,7 @@ def run(ctx) -> dict:
             extra["grain_von_mises_Pa"] = np.array(vm_hist)
             extra["torn_channels"] = np.array(torn_hist)
         hist.write(out / "history.h5", **extra)
-    _write_fields(out, ms, loop, res, strain, name="fields_final")
+    _write_fields(out, ms, loop, res, strain, name="fields_final", vm=vm_hist[-1] if vm_hist else None)
     if case["output"]["png"]:
         hist.plots(out, case, init_strain)
         if kind == "tensile" and vm_hist:
@@ -196,14 +196,8 @@ class History:
         ax.plot(np.r_[0, eps], np.r_[0, sig], "-o", ms=3, label=f"gs = {gs:.2f}")
         if init_strain is not None:
             ax.axvline(init_strain, color="r", ls=":", label=f"first tear, strain {init_strain:.4f}")
-        ax.set_xlabel("strain [-]")
-        ax.set_ylabel("stress [MPa]")
-        ax.set_title(f"Stress-strain ({case.name}), strain rate {case['mechanics']['strain_rate']:g} /s")
-        ax.legend()
-        ax.grid(alpha=0.3)
-        fig.tight_layout()
-        fig.savefig(out / "fig5_stress_strain.png", dpi=120)
-        plt.close(fig)
+        finish_plot(fig, ax, out / "fig5_stress_strain.png", "strain [-]", "stress [MPa]",
+                    f"Stress-strain ({case.name}), strain rate {case['mechanics']['strain_rate']:g} /s")
         pm = np.array([r["p_mean"] for r in self.rows]) / 1e6
         if np.all(~np.isfinite(pm)) or case["scene"]["kind"] == "suction":
             return
@@ -215,19 +209,16 @@ class History:
             ax.plot(eps, pc, "--", label="p_c,max = p_a - 3.2/h_max")
         if init_strain is not None:
             ax.axvline(init_strain, color="r", ls=":", label="first tear")
-        ax.set_xlabel("strain [-]")
-        ax.set_ylabel("pressure [MPa]")
-        ax.set_title(f"Liquid pressure and cavitation pressure ({case.name})")
-        ax.legend()
-        ax.grid(alpha=0.3)
-        fig.tight_layout()
-        fig.savefig(out / "fig6_pressure_strain.png", dpi=120)
-        plt.close(fig)
+        finish_plot(fig, ax, out / "fig6_pressure_strain.png", "strain [-]", "pressure [MPa]",
+                    f"Liquid pressure and cavitation pressure ({case.name})")
 
 
-def _write_fields(out, ms, loop, res, strain, name=None):
+def _write_fields(out, ms, loop, res, strain, name=None, vm=None):
+    """Channels (pressure, width, torn) as XDMF and grains (von Mises, displacement) as VTU."""
     net = ms.network
     tag = name or f"fields_strain{strain:.4f}"
+    if vm is not None:
+        _write_grains(out / f"{tag}_grains.vtu", ms, res.state, vm)
     cell = {"width_m": loop.width[net.tri_channel], "torn": res.torn[net.tri_channel].astype(float),
             "pressure_Pa": res.p_channel[net.tri_channel]}
     point = {"pressure_Pa": res.p_nodal} if res.p_nodal is not None else None
@@ -262,14 +253,21 @@ def _fig7(out, ms, hist, vm, torn, case):
         fc = cm(norm(ch_vm[net.tri_channel]))
         fc[torn[i][net.tri_channel]] = (1, 1, 1, 1)
         ax.add_collection3d(Poly3DCollection(tri, facecolors=fc, edgecolors="none"))
-        ax.set_xlim(0, box[0])
-        ax.set_ylim(0, box[1])
-        ax.set_zlim(0, box[2])
-        ax.set_title(f"({label}) strain {strain[i]:.4f}, {stress[i] / 1e6:.2f} MPa, {int(n_torn[i])} torn")
-        ax.set_xlabel("x [um]")
-        ax.set_ylabel("y [um]")
+        box_axes(ax, box / 1e6, f"({label}) strain {strain[i]:.4f}, {stress[i] / 1e6:.2f} MPa, {int(n_torn[i])} torn")
     sm = plt.cm.ScalarMappable(norm=norm, cmap=cm)
     fig.colorbar(sm, ax=fig.axes, shrink=0.6, label="von Mises stress of the grains [MPa]")
     fig.suptitle(f"Von Mises stress and torn channels (white), {case.name}")
     fig.savefig(out / "fig7_von_mises.png", dpi=100)
     plt.close(fig)
+
+
+def _write_grains(path, ms, state, vm):
+    import meshio
+    from ..solidification.tessellation import tetrahedra
+    pts, tets, gid = tetrahedra(ms.tess)
+    # move each tetrahedron with its grain (rigid translation of the lumped grain)
+    u = state.positions - ms.tess.nuclei
+    pts_t = pts[tets] + u[gid][:, None, :]
+    cells = np.arange(4 * len(tets)).reshape(-1, 4)
+    meshio.write(path, meshio.Mesh(pts_t.reshape(-1, 3), [("tetra", cells)],
+                                   cell_data={"grain": [gid.astype(float)], "von_mises_Pa": [vm[gid]]}))
