@@ -1,7 +1,8 @@
 """make bench [BENCH="flow mechanics coupling"]: timings into results/bench/ (JSON + a Markdown table).
 
-flow:      per solve at N = 1000 and 8000 grains (the paper's 100 um grains): FreeFEM assembly, solve and
-           exchange overhead (wall time minus FreeFEM's own clock), scipy assembly + solve; CG and direct.
+flow:      per solve at N = 1000 and 8000 grains (the paper's 100 um grains), wall time of assembly + solve
+           + exchange: FreeFEM and scipy, CG and direct; FreeFEM's exchange overhead alone is the wall time
+           of an echo request (the same arrays both ways, no assembly, no solve).
 mechanics: ms per DEM step and s per 1e-4 strain at N = 100, 500, 1000 (lumped model), cost exponent.
 coupling:  wall time and iterations of the gs094 scene to a strain of 0.005 with each accelerator.
 """
@@ -40,14 +41,16 @@ def bench_flow(sizes=(1000, 8000), repeats=3):
                 if n >= 8000 and solver == "scipy" and linear == "direct":
                     continue            # SuperLU fill-in: minutes and GBs, not a contender
                 s = make_flow_solver(solver, ms.network, case["geometry"]["box"], linear, 1e-10)
-                walls, inner = [], []
+                walls, echo = [], []
                 p = None
                 for _ in range(repeats):
                     t = time.perf_counter()
                     p = s.solve(prob)
                     walls.append(time.perf_counter() - t)
                     if solver == "freefem":
-                        inner.append(sum(s.last_times))
+                        t = time.perf_counter()
+                        s.echo(prob)
+                        echo.append(time.perf_counter() - t)
                 s.close()
                 if ref is None:
                     ref = p
@@ -55,8 +58,7 @@ def bench_flow(sizes=(1000, 8000), repeats=3):
                        "wall_s": float(np.median(walls)),
                        "rel_diff_vs_first": float(np.abs(p - ref).max() / np.abs(ref).max())}
                 if solver == "freefem":
-                    row["freefem_inside_s"] = float(np.median(inner))
-                    row["exchange_overhead_ms"] = 1e3 * float(np.median(np.array(walls) - np.array(inner)))
+                    row["exchange_overhead_ms"] = 1e3 * float(np.median(echo))
                 rows.append(row)
                 print(json.dumps(row), flush=True)
     return rows

@@ -54,9 +54,16 @@ class FreeFemFlow(FlowSolver):
         self.n_nodes = network.n_nodes
 
     def solve(self, problem: FlowProblem) -> np.ndarray:
+        return self._request(problem, 1.0)
+
+    def echo(self, problem: FlowProblem) -> np.ndarray:
+        """The full exchange of one solve with no assembly or solve (returns p_old): its cost."""
+        return self._request(problem, 2.0)
+
+    def _request(self, problem: FlowProblem, command: float) -> np.ndarray:
         direct = 1.0 if self.linear_solver == "direct" else 0.0
         msg = b"".join([
-            struct.pack("=d", 1.0),
+            struct.pack("=d", command),
             _arr([problem.mu, problem.K_l, problem.inv_dt, self.rtol, direct, problem.h_closed]),
             _arr(problem.h), _arr(problem.torn.astype(float)), _arr(problem.source),
             _arr(problem.p_old), _arr(problem.held.astype(float)), _arr(problem.held_value),
