@@ -64,7 +64,7 @@ def bench_flow(sizes=(1000, 8000), repeats=3):
     return rows
 
 
-def bench_mechanics(sizes=(100, 500, 1000), steps=200):
+def bench_mechanics(sizes=(100, 500, 1000), steps=1000):
     from adapters.mechanics import make_mechanics_solver
     from workflow.solidification import solidify
     rows = []

@@ -185,9 +185,10 @@ class Scene:
         masses, would otherwise dominate; what must stay small is the fluctuation about it.
         """
         O = self.O
-        v = np.array([tuple(O.bodies[c].state.vel) for c in self.clump])
-        w = np.array([tuple(O.bodies[c].state.angVel) for c in self.clump])
-        x = self.positions()
+        sts = [O.bodies[c].state for c in self.clump]
+        v = np.array([tuple(st.vel) for st in sts])
+        w = np.array([tuple(st.angVel) for st in sts])
+        x = np.array([tuple(st.pos) for st in sts])
         X = np.column_stack([np.ones(len(x)), x])
         coef, *_ = np.linalg.lstsq(X, v, rcond=None)
         dv = v - X @ coef

@@ -58,8 +58,9 @@ class YadeMechanics(MechanicsSolver):
     def advance(self, p_rel, torn, dt, relax=True) -> MechState:
         n_steps = max(1, int(round(dt / self.dt_step)))
         relax_dt = dt if (relax and self.viscoplastic) else 0.0
+        # the kinetic energy is sampled every ~100 DEM steps (each sample is a Python pass over the grains)
         out = self._call("advance", [np.asarray(p_rel, float), np.asarray(torn, bool),
-                                     np.array([n_steps, relax_dt, 10.0])])
+                                     np.array([n_steps, relax_dt, float(max(2, n_steps // 100))])])
         width, fn, fs, overlap, F, x, misc, fc = out
         st = MechState(width, fn, fs, overlap, F, x, float(misc[0]), float(misc[1]), float(misc[2]), fc)
         for name in ("width", "grain_force"):
