@@ -65,11 +65,18 @@ def bench_flow(sizes=(1000, 8000), repeats=3):
 
 
 def bench_mechanics(sizes=(100, 500, 1000), steps=1000):
+    rows = []
+    for model, st in (("lumped", steps), ("bonded", steps // 5)):
+        rows += _bench_model(model, sizes, st)
+    return rows
+
+
+def _bench_model(model, sizes, steps):
     from adapters.mechanics import make_mechanics_solver
     from workflow.solidification import solidify
     rows = []
     for n in sizes:
-        case = _case(n, ["solidification.target_gs=0.94", "effects.deformation=true",
+        case = _case(n, ["solidification.target_gs=0.94", "effects.deformation=true", f"mechanics.grain_model=\"{model}\"",
                          f"mechanics.steps_per_increment={steps}", "mechanics.strain_increment=1e-5"])
         ms = solidify(case)
         mech = make_mechanics_solver(case, ms)
@@ -79,10 +86,11 @@ def bench_mechanics(sizes=(100, 500, 1000), steps=1000):
         t = time.perf_counter()
         mech.advance(np.zeros(C), np.zeros(C, bool), dt)
         wall = time.perf_counter() - t
-        mech.close()
         ms_step = 1e3 * wall / steps
+        mech.close()
         # production setting: steps_per_increment = 1000 DEM steps per 5e-4 strain
-        rows.append({"n_grains": n, "ms_per_step": ms_step, "s_per_1e-4_strain": ms_step * 1e-3 * 1000 * (1e-4 / 5e-4)})
+        rows.append({"grain_model": model, "n_grains": n, "bodies": int(len(mech.scene.pos)), "ms_per_step": ms_step,
+                     "s_per_1e-4_strain": ms_step * 1e-3 * 1000 * (1e-4 / 5e-4)})
         print(json.dumps(rows[-1]), flush=True)
     if len(rows) > 1:
         x = np.log([r["n_grains"] for r in rows])

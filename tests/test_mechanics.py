@@ -110,3 +110,64 @@ def test_a_dead_yade_stops_the_run_with_a_clear_message():
         os.kill(mech.proc.proc.pid, signal.SIGKILL)
         with pytest.raises(SolverDied, match="YADE stopped"):
             mech.advance(np.array([0.0]), np.array([False]), 0.01)
+
+
+def test_bonded_suction_gives_stress_minus_p(tmp_results):
+    s = run_case(load_case("suction", ["output.png=false", "mechanics.grain_model=\"bonded\""]))
+    assert s["status"] == "ok" and s["grain_model"] == "bonded"
+    assert s["stress_xx_Pa"] == pytest.approx(-s["imposed_pressure_Pa"], rel=0.02)
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0], ids=["tension", "compression"])
+def test_bonded_solid_has_youngs_modulus_E(sign):
+    # a 4 x 4 x 4 block of sub-particles bonded as inside a grain, rollers on x = 0, y = 0, z = 0,
+    # x = L pulled (or pushed): the apparent modulus is E within 5% (the simple cubic lattice of axial
+    # springs is exact along its axes; the tolerance covers the quasi-static dynamics; measured 0.03%)
+    from adapters.mechanics.bonded import bond_stiffness
+    n, s = 4, 2.5e-5
+    idx = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    pos = (idx + 0.5) * s
+    lin = {tuple(i): k for k, i in enumerate(idx.tolist())}
+    bonds, bk = [], []
+    for (i, j, k), u in lin.items():
+        for ax, off in enumerate(((1, 0, 0), (0, 1, 0), (0, 0, 1))):
+            v = lin.get((i + off[0], j + off[1], k + off[2]))
+            if v is not None:
+                bonds.append((u, v))
+                bk.append(bond_stiffness(np.full(3, s), ax, E, MAT["nu"]))
+    rate = 1e-3
+    L = n * s
+    blocked = np.zeros((len(pos), 3), bool)
+    vimp = np.zeros((len(pos), 3))
+    for ax in range(3):
+        blocked[idx[:, ax] == 0, ax] = True
+    blocked[idx[:, 0] == n - 1, 0] = True
+    vimp[idx[:, 0] == n - 1, 0] = sign * rate * (L - s)     # supports at the outer unit centres
+    on_face = np.zeros((len(pos), 6), bool)
+    on_face[idx[:, 0] == n - 1, 1] = True
+    scene = MechScene(pos=pos, vol=np.full(len(pos), s ** 3), pairs=np.zeros((0, 2), int), area=np.zeros(0),
+                      normal=np.zeros((0, 3)), centroid=np.zeros((0, 3)), h0=np.zeros(0), blocked=blocked,
+                      blocked_rot=np.ones((len(pos), 3), bool), vimp=vimp, on_face=on_face,
+                      box=np.array([L, L, L]), pulled_face=1)
+    from adapters.mechanics.yade import YadeMechanics
+    with YadeMechanics(scene, MAT, {"viscoplasticity": False}, 1e-4, 0.7, 4.0, 1e-7,
+                       extra=(np.asarray(bonds), np.asarray(bk))) as mech:
+        for _ in range(4):
+            st = mech.advance(np.zeros(0), np.zeros(0, bool), 0.05)
+    strain = sign * rate * st.time
+    assert st.stress(scene, 1) / strain == pytest.approx(E, rel=0.05)
+
+
+def test_bonded_model_resolves_every_channel():
+    from adapters.mechanics.bonded import build_units
+    from workflow.solidification import solidify
+    case = load_case("suction", ["mechanics.grain_model=\"bonded\""])
+    ms = solidify(case)
+    scene, grain, pair_ch, bonds, bond_k = build_units(case, ms, case["mechanics"]["sub_particles"])
+    assert np.all(np.bincount(pair_ch, minlength=len(ms.channels.half_width)) >= 1)
+    assert np.all(grain[scene.pairs[:, 0]] != grain[scene.pairs[:, 1]])          # members cross grains
+    assert np.all(grain[bonds[:, 0]] == grain[bonds[:, 1]])                      # bonds stay inside
+    assert set(np.unique(grain)) == set(range(ms.tess.n_grains))                 # every grain has particles
+    # member areas add up to the facet areas
+    per = np.bincount(pair_ch, weights=scene.area, minlength=len(ms.channels.half_width))
+    assert per == pytest.approx(ms.tess.facet_area[ms.channels.facet], rel=1e-12)

@@ -49,7 +49,11 @@ class Scene:
         self.O = yade.Omega()
 
     # ---- set-up ---------------------------------------------------------------------------------
-    def setup(self, pos, vol, pairs, area, normal, centroid, h0, blocked, blocked_rot, vimp, params):
+    def setup(self, pos, vol, pairs, area, normal, centroid, h0, blocked, blocked_rot, vimp, params, bonds=None,
+              bond_k=None):
+        """Bodies at ``pos`` (grains, or the sub-particles of the bonded model); ``pairs`` are channel
+        members between bodies; optional ``bonds`` (B, 2) with stiffnesses ``bond_k`` (B, 2: k_n, k_s)
+        are cohesive elastic links between sub-particles of one grain (CohFrict, never breaking)."""
         W, O, utils = self.W, self.O, self.utils
         from yade.minieigenHP import Vector3
         self.V3 = Vector3
@@ -65,9 +69,14 @@ class Scene:
         self.pairs = pairs.astype(int)
         C = len(pairs)
         d = np.linalg.norm(pos[self.pairs[:, 1]] - pos[self.pairs[:, 0]], axis=1)
+        self.bonds = np.zeros((0, 2), dtype=int) if bonds is None else bonds.astype(int)
+        bond_k = np.zeros((0, 2)) if bond_k is None else bond_k
+        db = np.linalg.norm(pos[self.bonds[:, 1]] - pos[self.bonds[:, 0]], axis=1)
         reach = np.zeros(N)
         np.maximum.at(reach, self.pairs[:, 0], d)
         np.maximum.at(reach, self.pairs[:, 1], d)
+        np.maximum.at(reach, self.bonds[:, 0], db)
+        np.maximum.at(reach, self.bonds[:, 1], db)
         R = 1.5 * np.maximum(reach, 1e-12)      # members overlap generously: the geometry always exists
         self.clump, self.mem_n, self.mem_s = [], [], []
         for i in range(N):
@@ -91,6 +100,7 @@ class Scene:
             a, b = self.pairs[c]
             self.In.append(utils.createInteraction(self.mem_n[a], self.mem_n[b]))
             self.Is.append(utils.createInteraction(self.mem_s[a], self.mem_s[b]))
+        self.Ib = [utils.createInteraction(self.mem_s[a], self.mem_s[b]) for a, b in self.bonds]
         self.area, self.normal0, self.centroid, self.h0, self.d0 = area, normal, centroid, h0, d
         self.kn = E * area / d
         self.ks = Ec * area / (2 * np.maximum(h0, hmin))
@@ -103,6 +113,8 @@ class Scene:
         np.add.at(ksum, self.pairs[:, 1], self.ks)
         np.maximum.at(kmax, self.pairs[:, 0], self.kn)
         np.maximum.at(kmax, self.pairs[:, 1], self.kn)
+        np.add.at(ksum, self.bonds[:, 0], bond_k.sum(axis=1))      # bonds are always active
+        np.add.at(ksum, self.bonds[:, 1], bond_k.sum(axis=1))
         self.mass = mass_factor * (kmax + ksum) * dt ** 2
         r_eq = (3 * vol / (4 * np.pi)) ** (1 / 3)
         self.inertia = 0.4 * self.mass * r_eq ** 2 * 4.0   # rotational stiffness ~ k r^2 (x4 margin)
@@ -124,6 +136,9 @@ class Scene:
             st.vel = Vector3(*[float(vimp[i][k]) if self.blocked[i][k] else float(aff[i][k]) for k in range(3)])
         for c in range(C):
             self.Is[c].phys.kn = 0.0
+        for ib in self.Ib:          # no bond force during the set-up step (the members overlap by design)
+            ib.phys.kn = 0.0
+            ib.phys.ks = 0.0
         O.step()        # the normal law sets its reference distance on the first step; then ours
         self.x0 = self.positions()
         for c in range(C):
@@ -140,6 +155,16 @@ class Scene:
             sp.unpMax = -1.0
             sp.normalAdhesion = 1e30
             sp.shearAdhesion = 1e30
+        for j, ib in enumerate(self.Ib):
+            bp = ib.phys
+            bp.kn = float(bond_k[j, 0])
+            bp.ks = float(bond_k[j, 1])
+            bp.tangensOfFrictionAngle = 0.0
+            bp.unpMax = -1.0
+            bp.normalAdhesion = 1e30
+            bp.shearAdhesion = 1e30
+            bp.fragile = False
+            bp.unp = float(ib.geom.penetrationDepth)     # the members overlap by design: zero force now
         self.initD0 = np.array([ip.phys.initD for ip in self.In])
         self.torn = np.zeros(C, dtype=bool)
         self.time = 0.0
@@ -154,6 +179,7 @@ class Scene:
         O = self.O
         self.In = [O.interactions[self.mem_n[a], self.mem_n[b]] for a, b in self.pairs]
         self.Is = [O.interactions[self.mem_s[a], self.mem_s[b]] for a, b in self.pairs]
+        self.Ib = [O.interactions[self.mem_s[a], self.mem_s[b]] for a, b in self.bonds]
 
     # ---- one increment --------------------------------------------------------------------------
     def apply_pressure(self, p_rel, torn):
@@ -264,7 +290,17 @@ class Scene:
             F[i] = np.array(tuple(O.forces.f(self.mem_n[i]))) + np.array(tuple(O.forces.f(self.mem_s[i])))
         F += self.permF
         el = self.elastic()
-        return [width, fn, fs, overlap, F, x, np.array([ke_max, el, self.time]), Fn + Fs]
+        # bond forces on their second body (for the sub-particle stresses of the bonded model)
+        sgn_b = np.array([1.0 if i.id2 == self.mem_s[b] else -1.0 for i, b in zip(self.Ib, self.bonds[:, 1])])
+        Fb = (np.array([tuple(i.phys.normalForce) for i in self.Ib]).reshape(-1, 3)
+              + np.array([tuple(i.phys.shearForce) for i in self.Ib]).reshape(-1, 3)) * sgn_b.reshape(-1, 1)
+        for i in self.Ib:
+            e_n, e_s = i.phys.normalForce.norm(), i.phys.shearForce.norm()
+            if i.phys.kn > 0:
+                el += 0.5 * e_n * e_n / i.phys.kn
+            if i.phys.ks > 0:
+                el += 0.5 * e_s * e_s / i.phys.ks
+        return [width, fn, fs, overlap, F, x, np.array([ke_max, el, self.time]), Fn + Fs, Fb]
 
     def save(self):
         self.O.saveTmp("increment")

@@ -17,9 +17,12 @@ def make_mechanics_solver(case, ms) -> MechanicsSolver:
     m = case["mechanics"]
     scene = build_scene(case, ms)
     if m["solver"] == "yade":
-        from .yade import YadeMechanics
         dt_step = increment_time(case) / m["steps_per_increment"]
         h_min = m["h_min_fraction"] * float(ms.channels.half_width.mean())
+        if m["grain_model"] == "bonded":
+            from .bonded import BondedYadeMechanics
+            return BondedYadeMechanics(case, ms, dt_step, m["damping"], m["mass_factor"], h_min, m["sub_particles"])
+        from .yade import YadeMechanics
         return YadeMechanics(scene, case["material"], {"viscoplasticity": case["effects"]["viscoplasticity"]},
                              dt_step, m["damping"], m["mass_factor"], h_min)
     raise KeyError(m["solver"])

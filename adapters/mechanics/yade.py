@@ -14,7 +14,7 @@ import numpy as np
 
 from .. import wire
 from ..process import SolverDied, SolverProcess
-from .base import MechanicsSolver, MechScene, MechState
+from .base import MechanicsSolver, MechScene, MechState, von_mises
 
 SERVER = Path(__file__).resolve().parents[2] / "yade_scripts" / "grains_server.py"
 YADE_PY = "/usr/bin/python3"
@@ -25,7 +25,7 @@ class YadeMechanics(MechanicsSolver):
     name = "yade"
 
     def __init__(self, scene: MechScene, material: dict, mech: dict, dt_step: float, damping: float,
-                 mass_factor: float, h_min: float, threads: int = 1):
+                 mass_factor: float, h_min: float, threads: int = 1, extra=()):
         if not YADE_LIB.is_dir() or shutil.which(YADE_PY) is None:
             raise SolverDied("YADE is not installed (Debian package yade): run `make setup`")
         self.scene = scene
@@ -41,7 +41,7 @@ class YadeMechanics(MechanicsSolver):
                            material["m"], h_min, dt_step, damping, mass_factor, material["rho_s"]])
         s = scene
         out = self._call("setup", [s.pos, s.vol, s.pairs.astype(np.int64), s.area, s.normal, s.centroid, s.h0,
-                                   s.blocked, s.blocked_rot, s.vimp, params])
+                                   s.blocked, s.blocked_rot, s.vimp, params, *extra])
         self.n_grains, self.n_channels, _, self.mean_mass = out[0]
 
     def _call(self, word, arrays=()):
@@ -61,12 +61,19 @@ class YadeMechanics(MechanicsSolver):
         # the kinetic energy is sampled every ~100 DEM steps (each sample is a Python pass over the grains)
         out = self._call("advance", [np.asarray(p_rel, float), np.asarray(torn, bool),
                                      np.array([n_steps, relax_dt, float(max(2, n_steps // 100))])])
-        width, fn, fs, overlap, F, x, misc, fc = out
+        width, fn, fs, overlap, F, x, misc, fc, self.last_bond_forces = out
         st = MechState(width, fn, fs, overlap, F, x, float(misc[0]), float(misc[1]), float(misc[2]), fc)
         for name in ("width", "grain_force"):
             if not np.all(np.isfinite(getattr(st, name))):
                 raise FloatingPointError(f"YADE returned non-finite {name}: the DEM step is unstable")
         return st
+
+    def grain_von_mises(self, st: MechState, p_rel) -> np.ndarray:
+        """Von Mises stress of each grain [Pa] (Love-Weber over the forces on the grain)."""
+        return von_mises(st.grain_stress(self.scene, p_rel))
+
+    def grain_displacement(self, st: MechState) -> np.ndarray:
+        return st.positions - self.scene.pos
 
     def save(self):
         self._call("save")

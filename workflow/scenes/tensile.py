@@ -18,8 +18,6 @@ import numpy as np
 from adapters.coupling import CouplingDiverged, IncrementLoop
 from adapters.mechanics import increment_time
 
-from adapters.mechanics.base import von_mises
-
 from ..output import box_axes, finish_plot, write_network_xdmf
 
 
@@ -82,7 +80,7 @@ def run(ctx) -> dict:
                      kinetic=st.kinetic_max, elastic=st.elastic, stress_y=st.stress(scene, 3) if scene.blocked[:, 1].any() else np.nan,
                      residuals=res.residuals, max_overlap=float(st.overlap.max()) if len(st.overlap) else 0.0)
             tear_increment[res.torn & (tear_increment < 0)] = len(hist.rows) - 1
-            vm_hist.append(von_mises(st.grain_stress(scene, res.p_mech)))
+            vm_hist.append(mech.grain_von_mises(st, res.p_mech))
             torn_hist.append(res.torn.copy())
             if res.torn.any() and init_strain is None:
                 init_strain = strain
@@ -94,7 +92,7 @@ def run(ctx) -> dict:
                         f"{int(res.torn.sum())} torn (+{res.new_tears}), {res.iterations} iterations, {res.halvings} halvings")
             bar.update(strain - bar.n)
             while field_strains and strain >= field_strains[0] - 1e-12:
-                _write_fields(out, ms, loop, res, field_strains.pop(0), vm=vm_hist[-1])
+                _write_fields(out, ms, loop, res, field_strains.pop(0), vm=vm_hist[-1], u=mech.grain_displacement(st))
             if kind == "tensile" and sigma_max > 0 and sigma < fracture_frac * sigma_max and strain > eps_at_max:
                 status = "fractured (stress below fracture_stress_fraction of sigma_max)"
                 break
@@ -105,7 +103,8 @@ def run(ctx) -> dict:
             extra["grain_von_mises_Pa"] = np.array(vm_hist)
             extra["torn_channels"] = np.array(torn_hist)
         hist.write(out / "history.h5", **extra)
-    _write_fields(out, ms, loop, res, strain, name="fields_final", vm=vm_hist[-1] if vm_hist else None)
+    _write_fields(out, ms, loop, res, strain, name="fields_final", vm=vm_hist[-1] if vm_hist else None,
+                  u=mech.grain_displacement(res.state))
     if case["output"]["png"]:
         hist.plots(out, case, init_strain)
         if kind == "tensile" and vm_hist:
@@ -213,12 +212,12 @@ class History:
                     f"Liquid pressure and cavitation pressure ({case.name})")
 
 
-def _write_fields(out, ms, loop, res, strain, name=None, vm=None):
+def _write_fields(out, ms, loop, res, strain, name=None, vm=None, u=None):
     """Channels (pressure, width, torn) as XDMF and grains (von Mises, displacement) as VTU."""
     net = ms.network
     tag = name or f"fields_strain{strain:.4f}"
     if vm is not None:
-        _write_grains(out / f"{tag}_grains.vtu", ms, res.state, vm)
+        _write_grains(out / f"{tag}_grains.vtu", ms, u, vm)
     cell = {"width_m": loop.width[net.tri_channel], "torn": res.torn[net.tri_channel].astype(float),
             "pressure_Pa": res.p_channel[net.tri_channel]}
     point = {"pressure_Pa": res.p_nodal} if res.p_nodal is not None else None
@@ -261,12 +260,11 @@ def _fig7(out, ms, hist, vm, torn, case):
     plt.close(fig)
 
 
-def _write_grains(path, ms, state, vm):
+def _write_grains(path, ms, u, vm):
     import meshio
     from ..solidification.tessellation import tetrahedra
     pts, tets, gid = tetrahedra(ms.tess)
     # move each tetrahedron with its grain (rigid translation of the lumped grain)
-    u = state.positions - ms.tess.nuclei
     pts_t = pts[tets] + u[gid][:, None, :]
     cells = np.arange(4 * len(tets)).reshape(-1, 4)
     meshio.write(path, meshio.Mesh(pts_t.reshape(-1, 3), [("tetra", cells)],
