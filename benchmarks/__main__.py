@@ -5,6 +5,7 @@ flow:      per solve at N = 1000 and 8000 grains (the paper's 100 um grains), wa
            of an echo request (the same arrays both ways, no assembly, no solve).
 mechanics: ms per DEM step and s per 1e-4 strain at N = 100, 500, 1000 (lumped model), cost exponent.
 coupling:  wall time and iterations of the gs094 scene to a strain of 0.005 with each accelerator.
+accuracy:  what accuracy costs: the same run with finer DEM steps and tighter coupling tolerances.
 """
 from __future__ import annotations
 
@@ -116,6 +117,30 @@ def bench_coupling(strain=0.005):
     return rows
 
 
+def bench_accuracy(strain=0.005):
+    """What accuracy costs in time: gs094 to a strain of 0.005 with finer DEM steps and tighter coupling
+    tolerances; the error is the stress difference from the finest setting of each sweep."""
+    from workflow.config import load_case
+    from workflow.run import run_case
+    base = [f"mechanics.max_strain={strain}", "output.png=false", "output.fields_at_strains=[]"]
+    rows = []
+    for key, values in (("mechanics.steps_per_increment", (250, 500, 1000, 2000, 4000)),
+                        ("coupling.rel_tol", (1e-1, 1e-2, 1e-4, 1e-6))):
+        runs = []
+        for v in values:
+            extra = [f"{key}={v}"] + (["coupling.abs_tol=1e-6"] if key == "coupling.rel_tol" else [])
+            case = load_case("gs094", base + extra + [f"output.directory=\"{OUT / 'runs' / 'acc'}\""])
+            s = run_case(case)
+            runs.append((v, s))
+        ref = runs[-1][1]["stress_xx_Pa"]
+        for v, s in runs:
+            rows.append({"setting": key, "value": v, "wall_s": s["wall_s"], "stress_at_end_Pa": s["stress_xx_Pa"],
+                         "rel_error_vs_finest": abs(s["stress_xx_Pa"] - ref) / abs(ref),
+                         "p_min_Pa": s["p_min_Pa"], "iterations_mean": s["coupling_iterations_mean"]})
+            print(json.dumps(rows[-1]), flush=True)
+    return rows
+
+
 def table(rows):
     if not rows:
         return ""
@@ -131,11 +156,12 @@ def table(rows):
 
 
 def main(argv):
-    which = argv or ["flow", "mechanics", "coupling"]
+    which = argv or ["flow", "mechanics", "coupling", "accuracy"]
     OUT.mkdir(parents=True, exist_ok=True)
     report = [f"# Benchmarks ({time.strftime('%Y-%m-%d %H:%M')}, {__import__('os').cpu_count()} cores)"]
     for name in which:
-        rows = {"flow": bench_flow, "mechanics": bench_mechanics, "coupling": bench_coupling}[name]()
+        rows = {"flow": bench_flow, "mechanics": bench_mechanics, "coupling": bench_coupling,
+                "accuracy": bench_accuracy}[name]()
         (OUT / f"{name}.json").write_text(json.dumps(rows, indent=2))
         report += [f"\n## {name}\n", table(rows)]
     (OUT / "README.md").write_text("\n".join(report) + "\n")

@@ -184,7 +184,10 @@ class IncrementLoop:
         return out + node_shift
 
     def expand(self, x, lab):
-        return np.where(lab >= 0, x[np.maximum(lab, 0)], self.p_a)
+        out = np.full(len(lab), self.p_a, dtype=float)
+        sel = lab >= 0
+        out[sel] = x[lab[sel]]
+        return out
 
     # --- one increment ------------------------------------------------------------------------
     def step(self, dt: float) -> IncrementResult:
