@@ -119,24 +119,32 @@ def bench_coupling(strain=0.005):
 
 def bench_accuracy(strain=0.005):
     """What accuracy costs in time: gs094 to a strain of 0.005 with finer DEM steps and tighter coupling
-    tolerances; the error is the stress difference from the finest setting of each sweep."""
+    tolerances (the absolute measure, RMS change of the cluster pressures, is the active one); the error
+    is the stress difference from the finest setting of each sweep that ran."""
     from workflow.config import load_case
     from workflow.run import run_case
     base = [f"mechanics.max_strain={strain}", "output.png=false", "output.fields_at_strains=[]"]
     rows = []
     for key, values in (("mechanics.steps_per_increment", (250, 500, 1000, 2000, 4000)),
-                        ("coupling.rel_tol", (1e-1, 1e-2, 1e-4, 1e-6))):
+                        ("coupling.abs_tol", (1e4, 1e3, 1e2, 1e1, 1.0))):
         runs = []
         for v in values:
-            extra = [f"{key}={v}"] + (["coupling.abs_tol=1e-6"] if key == "coupling.rel_tol" else [])
-            case = load_case("gs094", base + extra + [f"output.directory=\"{OUT / 'runs' / 'acc'}\""])
-            s = run_case(case)
-            runs.append((v, s))
-        ref = runs[-1][1]["stress_xx_Pa"]
+            case = load_case("gs094", base + [f"{key}={v}", f"output.directory=\"{OUT / 'runs' / 'acc'}\""])
+            t0 = time.perf_counter()
+            try:
+                runs.append((v, run_case(case)))
+            except Exception as exc:      # a setting that fails is a result too
+                runs.append((v, {"failed": f"{type(exc).__name__}: {str(exc)[:120]}", "wall_s": time.perf_counter() - t0}))
+        ok = [r for _, r in runs if "failed" not in r]
+        ref = ok[-1]["stress_xx_Pa"] if ok else float("nan")
         for v, s in runs:
-            rows.append({"setting": key, "value": v, "wall_s": s["wall_s"], "stress_at_end_Pa": s["stress_xx_Pa"],
-                         "rel_error_vs_finest": abs(s["stress_xx_Pa"] - ref) / abs(ref),
-                         "p_min_Pa": s["p_min_Pa"], "iterations_mean": s["coupling_iterations_mean"]})
+            row = {"setting": key, "value": v, "wall_s": s["wall_s"]}
+            if "failed" in s:
+                row["result"] = s["failed"]
+            else:
+                row.update({"stress_at_end_Pa": s["stress_xx_Pa"], "rel_error_vs_finest": abs(s["stress_xx_Pa"] - ref) / abs(ref),
+                            "iterations_mean": s["coupling_iterations_mean"]})
+            rows.append(row)
             print(json.dumps(rows[-1]), flush=True)
     return rows
 
