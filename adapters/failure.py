@@ -48,9 +48,9 @@ def channel_graph(network, n_channels: int, free_faces) -> ChannelGraph:
     adj.data[:] = 1.0
     free = np.zeros(n_channels, dtype=bool)
     labels = [FACE_INDEX[f] + 1 for f in free_faces]
-    from .flow.base import _edge_owner
+    from .flow.base import edge_owner
     sel = np.isin(network.edge_label, labels)
-    free[owner[_edge_owner(network)[sel]]] = True
+    free[owner[edge_owner(network)[sel]]] = True
     return ChannelGraph(adj, free)
 
 

@@ -60,3 +60,27 @@ def test_wider_channels_tear_first_and_pcmax(row):
     assert c == 0 and pc == pytest.approx(-3.2 / 2e-6)
     pc, c = cavitation_pressure_max(g, h, torn, 3.2, 0.0)   # next widest connected intact channel
     assert c == 1 and pc == pytest.approx(-3.2 / 1e-6)
+
+
+@pytest.mark.parametrize("wdot, held_at_front", [(-1e-7, True), (1e-7, False)], ids=["squeeze", "suction"])
+def test_crack_front_holds_suction_but_expels_over_pressure(row, wdot, held_at_front):
+    # channel 0 torn (air); channels 1-3 closed everywhere else, compressible liquid. Closing them
+    # (wdot < 0) pushes liquid into the crack: the front stays at p_a and the pressure inside is
+    # positive; opening them (wdot > 0) is held by the meniscus: suction reaches the front too.
+    from adapters.coupling.loop import crack_front, solve_with_crack_front
+    from adapters.flow import FlowProblem, isolated_nodes, make_flow_solver
+    torn = (row.tri_channel == 0)
+    prob = FlowProblem(h=np.full(len(row.triangles), 1e-6), source=np.full(len(row.triangles), wdot),
+                       p_old=np.zeros(row.n_nodes), mu=1.3e-3, K_l=4.5e10, inv_dt=2.0, bc_type=("closed",) * 6,
+                       bc_value=(0.0,) * 6, torn=torn)
+    prob.held = isolated_nodes(row, prob)
+    front = crack_front(row, prob)
+    assert front.sum() == 3                                    # the edge shared by channels 0 and 1
+    with make_flow_solver("scipy", row, [4 * L, L, L], "direct") as solver:
+        p = solve_with_crack_front(solver, prob, row, 0.0)
+    wet_nodes = np.unique(row.triangles[~torn].ravel())
+    if held_at_front:
+        assert np.all(p[front] == 0.0)
+        assert p[wet_nodes].max() > 0 and np.all(p[wet_nodes] >= -1e-9 * p.max())
+    else:
+        assert np.all(p[wet_nodes] < 0) and np.all(p[front] < 0)

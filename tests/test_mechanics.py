@@ -171,3 +171,23 @@ def test_bonded_model_resolves_every_channel():
     # member areas add up to the facet areas
     per = np.bincount(pair_ch, weights=scene.area, minlength=len(ms.channels.half_width))
     assert per == pytest.approx(ms.tess.facet_area[ms.channels.facet], rel=1e-12)
+
+
+def test_grain_stress_under_uniform_suction_is_minus_p_isotropic():
+    # Love-Weber of a grain whose facets all carry p: (1/V) sum (-p A n) (x) (x_c - x_g) = -p I exactly
+    # (divergence theorem); shear springs of the small pull add < 2% of |p| of deviatoric stress.
+    from adapters.mechanics import increment_time, make_mechanics_solver
+    from adapters.mechanics.base import von_mises
+    from workflow.solidification import solidify
+    case = load_case("suction")
+    ms = solidify(case)
+    p = case["mechanics"]["imposed_pressure"]
+    with make_mechanics_solver(case, ms) as mech:
+        C = len(ms.channels.half_width)
+        st = mech.advance(np.full(C, p), np.zeros(C, bool), increment_time(case))
+        S = st.grain_stress(mech.scene, np.full(C, p))
+    interior = ~mech.scene.on_face.any(axis=1)
+    assert interior.sum() > 0
+    mean = np.trace(S[interior], axis1=1, axis2=2) / 3
+    assert mean == pytest.approx(np.full(interior.sum(), -p), rel=0.02)
+    assert np.all(von_mises(S[interior]) < 0.02 * abs(p))

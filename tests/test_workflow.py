@@ -3,7 +3,6 @@ import json
 import os
 import signal
 
-import numpy as np
 import pytest
 
 from workflow.config import load_case

@@ -85,14 +85,8 @@ def write_grains_vtu(path: Path, ms) -> None:
     meshio.write(path, meshio.Mesh(pts, [("tetra", tets)], cell_data={"grain": [gid.astype(float)]}))
 
 
-def _facet_polys(net, channel_ids):
-    """Polygons (as triangle fans) of the given channels from the network triangles."""
-    sel = np.isin(net.tri_channel, channel_ids)
-    return net.points[net.triangles[sel]], net.tri_channel[sel]
-
-
 def plot_network(path: Path, net, box, values, label: str, title: str, max_triangles: int = 60000,
-                 cmap: str = "viridis", log: bool = False, highlight=None) -> None:
+                 cmap: str = "viridis", log: bool = False) -> None:
     """3D picture of the channel network coloured by a per-triangle value (all channels, or a slab)."""
     import matplotlib
     matplotlib.use("Agg")
@@ -122,8 +116,6 @@ def plot_network(path: Path, net, box, values, label: str, title: str, max_trian
         norm = colors.Normalize(vmin=vmin, vmax=vmax if vmax > vmin else vmin + 1)
     cm = plt.get_cmap(cmap)
     fc = cm(norm(np.where(finite, v, vmin)))
-    if highlight is not None:
-        fc[np.asarray(highlight)[keep]] = (1, 1, 1, 1)
     coll = Poly3DCollection(tri[keep] * 1e6, facecolors=fc, edgecolors="none", linewidths=0)
     ax.add_collection3d(coll)
     box_axes(ax, box, title + note)

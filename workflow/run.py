@@ -11,8 +11,6 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from .config import Case, CaseError
 from .modules import Modules
 from .output import (RunLog, plot_network, result_dir, write_geometry_h5, write_grains_vtu, write_json,

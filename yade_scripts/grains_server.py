@@ -18,7 +18,6 @@ Discrete model (docs/deformation.md gives the equations in full):
 """
 import argparse
 import os
-import struct
 import sys
 
 sys.path.insert(0, "/usr/lib/x86_64-linux-gnu/yade-double/py")
@@ -165,7 +164,6 @@ class Scene:
             bp.shearAdhesion = 1e30
             bp.fragile = False
             bp.unp = float(ib.geom.penetrationDepth)     # the members overlap by design: zero force now
-        self.initD0 = np.array([ip.phys.initD for ip in self.In])
         self.torn = np.zeros(C, dtype=bool)
         self.time = 0.0
         return [np.array([N, C, dt, self.mass.mean()])]

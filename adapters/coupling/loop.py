@@ -62,6 +62,37 @@ class IncrementResult:
     p_mech: np.ndarray | None = None   # (C,) relative pressure the mechanics carried [Pa]
 
 
+def crack_front(network, prob: FlowProblem) -> np.ndarray:
+    """Nodes shared by a torn triangle and an intact wet one (the liquid meets the crack's air there)."""
+    from ..flow.base import wet_mask
+    tri_torn = prob.torn
+    front = np.zeros(network.n_nodes, dtype=bool)
+    if tri_torn.any():
+        in_torn = np.zeros(network.n_nodes, dtype=bool)
+        in_torn[network.triangles[tri_torn].ravel()] = True
+        in_wet = np.zeros(network.n_nodes, dtype=bool)
+        in_wet[network.triangles[wet_mask(prob)].ravel()] = True
+        front = in_torn & in_wet
+    return front
+
+
+def solve_with_crack_front(flow, prob: FlowProblem, network, p_a: float, passes: int = 20) -> np.ndarray:
+    """Flow solve with p <= p_a on the crack front: the meniscus there holds suction (up to the failure
+    criterion) but no over-pressure, liquid pushed above p_a is expelled into the crack. Active set:
+    front nodes found above p_a are held at p_a and the problem solved again (monotone)."""
+    front = crack_front(network, prob)
+    base = prob.held.copy()
+    extra = np.zeros(network.n_nodes, dtype=bool)
+    for _ in range(passes):
+        prob.held = base | extra
+        p = flow.solve(prob)
+        over = front & ~extra & (p > p_a)
+        if not over.any():
+            return p
+        extra |= over
+    return p
+
+
 def channel_mean_operator(network, n_channels: int) -> sp.csr_matrix:
     """P (C x n_nodes): P @ p is the area-weighted mean of the P1 pressure over each channel."""
     area = network.tri_area()
@@ -116,29 +147,9 @@ class IncrementLoop:
         prob = FlowProblem(h=h_tri, source=wdot[net.tri_channel], p_old=self.p_nodal, mu=mat["mu_l"], K_l=mat["K_l"],
                            inv_dt=(1.0 / dt) if self.compressible else 0.0, bc_type=self._bc_types(),
                            bc_value=self._bc_values(), torn=torn[net.tri_channel], h_closed=self.h_closed)
-        base = isolated_nodes(net, prob)
+        prob.held = isolated_nodes(net, prob)
         prob.held_value = np.full(net.n_nodes, self.p_a)
-        # crack front: nodes shared by a torn and an intact wet triangle. The liquid meets the air of
-        # the crack there through a meniscus, which holds suction (up to the failure criterion) but no
-        # over-pressure: liquid pushed above p_a is expelled into the crack. Active set: hold front
-        # nodes with p > p_a at p_a and solve again (monotone, a few passes).
-        tri_torn = torn[net.tri_channel]
-        front = np.zeros(net.n_nodes, dtype=bool)
-        if tri_torn.any():
-            in_torn = np.zeros(net.n_nodes, dtype=bool)
-            in_torn[net.triangles[tri_torn].ravel()] = True
-            wet = (h_tri > self.h_closed) & ~tri_torn
-            in_wet = np.zeros(net.n_nodes, dtype=bool)
-            in_wet[net.triangles[wet].ravel()] = True
-            front = in_torn & in_wet
-        extra = np.zeros(net.n_nodes, dtype=bool)
-        for _ in range(20):
-            prob.held = base | extra
-            p = self.flow.solve(prob)
-            over = front & ~extra & (p > self.p_a)
-            if not over.any():
-                break
-            extra |= over
+        p = solve_with_crack_front(self.flow, prob, net, self.p_a)
         pc = self.P @ p
         pc[torn] = self.p_a
         return pc, p

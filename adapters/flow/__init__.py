@@ -1,7 +1,7 @@
 """Flow module (FFM) adapters: ``make_flow_solver(case, network)`` picks the solver named in the case."""
 from __future__ import annotations
 
-from .base import FlowProblem, FlowSolver, channel_fluxes, face_flows, isolated_nodes  # noqa: F401
+from .base import FlowProblem, FlowSolver, channel_fluxes, face_flows, isolated_nodes  # noqa: F401 (the package's public names)
 
 
 def _freefem(network, box, **kw):

@@ -13,7 +13,7 @@ pressure; :func:`channel_fluxes` and :func:`face_flows` post-process it the same
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
@@ -209,7 +209,7 @@ def inflow_vector(network, problem: FlowProblem, box) -> list:
     # the triangle owning each boundary edge: the one with nodes 1, 2 equal to the edge
     e = network.edges
     length = np.linalg.norm(network.points[e[:, 1]] - network.points[e[:, 0]], axis=1)
-    tri_of_edge = _edge_owner(network)
+    tri_of_edge = edge_owner(network)
     w = np.where(wet[tri_of_edge], 2 * problem.h[tri_of_edge], 0.0)
     for j, t in enumerate(problem.bc_type):
         load = np.zeros(n)
@@ -225,9 +225,9 @@ def inflow_vector(network, problem: FlowProblem, box) -> list:
     return loads
 
 
-def _edge_owner(network) -> np.ndarray:
+def edge_owner(network) -> np.ndarray:
     """Index of the (single) network triangle that has each boundary edge."""
-    cache = getattr(network, "_edge_owner_cache", None)
+    cache = getattr(network, "edge_owner_cache", None)
     if cache is not None:
         return cache
     tri = network.triangles
@@ -238,5 +238,5 @@ def _edge_owner(network) -> np.ndarray:
             key.setdefault(pair, t)
     e = np.sort(network.edges, axis=1)
     owner = np.array([key[(a, b)] for a, b in e.tolist()], dtype=np.int64)
-    network._edge_owner_cache = owner
+    network.edge_owner_cache = owner
     return owner

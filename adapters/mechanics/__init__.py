@@ -5,7 +5,7 @@ dt_inc = strain_increment / strain_rate and is made of ``mechanics.steps_per_inc
 """
 from __future__ import annotations
 
-from .base import MechanicsSolver, MechScene, MechState, build_scene  # noqa: F401
+from .base import MechanicsSolver, MechScene, MechState, build_scene  # noqa: F401 (the package's public names)
 
 
 def increment_time(case) -> float:

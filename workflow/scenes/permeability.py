@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from adapters.flow import FlowProblem, channel_fluxes, face_flows, isolated_nodes
-from adapters.flow.base import _edge_owner, wet_mask
+from adapters.flow.base import edge_owner, wet_mask
 
 from ..config import FACES
 from ..output import box_axes, plot_network, write_network_xdmf
@@ -33,7 +33,7 @@ def problem_of(case, ms) -> FlowProblem:
 def face_mean_pressure(net, prob, p, face: int) -> float:
     sel = net.edge_label == face + 1
     e = net.edges[sel]
-    tri = _edge_owner(net)[sel]
+    tri = edge_owner(net)[sel]
     w = np.where(wet_mask(prob)[tri], 2 * prob.h[tri], 0.0) * np.linalg.norm(
         net.points[e[:, 1]] - net.points[e[:, 0]], axis=1)
     pe = 0.5 * (p[e[:, 0]] + p[e[:, 1]])

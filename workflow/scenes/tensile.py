@@ -35,7 +35,6 @@ def run(ctx) -> dict:
     imposed = mech_cfg["imposed_pressure"] if kind == "suction" else None
     loop = IncrementLoop(case, ms, mech, flow, graph, imposed_pressure=imposed)
     face = scene.pulled_face
-    L = scene.box[face // 2]
     rate = mech_cfg["strain_rate"]
     dt0 = increment_time(case)
     hist = History()
