@@ -118,11 +118,9 @@ def test_bonded_suction_gives_stress_minus_p(tmp_results):
     assert s["stress_xx_Pa"] == pytest.approx(-s["imposed_pressure_Pa"], rel=0.02)
 
 
-@pytest.mark.parametrize("sign", [1.0, -1.0], ids=["tension", "compression"])
-def test_bonded_solid_has_youngs_modulus_E(sign):
-    # a 4 x 4 x 4 block of sub-particles bonded as inside a grain, rollers on x = 0, y = 0, z = 0,
-    # x = L pulled (or pushed): the apparent modulus is E within 5% (the simple cubic lattice of axial
-    # springs is exact along its axes; the tolerance covers the quasi-static dynamics; measured 0.03%)
+def bonded_block(sign, rate=1e-3, viscoplastic=False):
+    """A 4 x 4 x 4 block of sub-particles bonded as inside a grain, rollers on x = 0, y = 0, z = 0,
+    x = L pulled (sign +1) or pushed (-1) at rate, supports at the outer unit centres."""
     from adapters.mechanics.bonded import bond_stiffness
     n, s = 4, 2.5e-5
     idx = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
@@ -135,7 +133,6 @@ def test_bonded_solid_has_youngs_modulus_E(sign):
             if v is not None:
                 bonds.append((u, v))
                 bk.append(bond_stiffness(np.full(3, s), ax, E, MAT["nu"]))
-    rate = 1e-3
     L = n * s
     blocked = np.zeros((len(pos), 3), bool)
     vimp = np.zeros((len(pos), 3))
@@ -150,12 +147,34 @@ def test_bonded_solid_has_youngs_modulus_E(sign):
                       blocked_rot=np.ones((len(pos), 3), bool), vimp=vimp, on_face=on_face,
                       box=np.array([L, L, L]), pulled_face=1)
     from adapters.mechanics.yade import YadeMechanics
-    with YadeMechanics(scene, MAT, {"viscoplasticity": False}, 1e-4, 0.7, 4.0, 1e-7,
-                       extra=(np.asarray(bonds), np.asarray(bk))) as mech:
+    return YadeMechanics(scene, MAT, {"viscoplasticity": viscoplastic}, 1e-4, 0.7, 4.0, 1e-7,
+                         extra=(np.asarray(bonds), np.asarray(bk))), scene
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0], ids=["tension", "compression"])
+def test_bonded_solid_has_youngs_modulus_E(sign):
+    # the apparent modulus is E within 5% (the simple cubic lattice of axial springs is exact along its
+    # axes; the tolerance covers the quasi-static dynamics; measured 0.03%)
+    rate = 1e-3
+    mech, scene = bonded_block(sign, rate)
+    with mech:
         for _ in range(4):
             st = mech.advance(np.zeros(0), np.zeros(0, bool), 0.05)
     strain = sign * rate * st.time
     assert st.stress(scene, 1) / strain == pytest.approx(E, rel=0.05)
+
+
+def test_bonded_grain_flows_at_ludwiks_stress():
+    # pulled at a constant rate the elasto-viscoplastic block tends to the flow stress k_s epsdot^m
+    # (n = 0): 10.6 MPa at 1e-3 /s. Tolerance 5%: the relaxation is applied at the end of each increment
+    # dt, so the stress runs above the flow stress by about E epsdot dt / 2 (0.25 MPa = 2.4% at dt = 0.05 s;
+    # measured +4.9% at dt = 0.1 s)
+    rate = 1e-3
+    mech, scene = bonded_block(1.0, rate, viscoplastic=True)
+    with mech:
+        for _ in range(80):
+            st = mech.advance(np.zeros(0), np.zeros(0, bool), 0.05)
+    assert st.stress(scene, 1) == pytest.approx(KS * rate ** M, rel=0.05)
 
 
 def test_bonded_model_resolves_every_channel():

@@ -69,7 +69,7 @@ class Scene:
         C = len(pairs)
         d = np.linalg.norm(pos[self.pairs[:, 1]] - pos[self.pairs[:, 0]], axis=1)
         self.bonds = np.zeros((0, 2), dtype=int) if bonds is None else bonds.astype(int)
-        bond_k = np.zeros((0, 2)) if bond_k is None else bond_k
+        bond_k = np.zeros((0, 3)) if bond_k is None else bond_k          # k_n, k_s, cross-section [m2]
         db = np.linalg.norm(pos[self.bonds[:, 1]] - pos[self.bonds[:, 0]], axis=1)
         reach = np.zeros(N)
         np.maximum.at(reach, self.pairs[:, 0], d)
@@ -112,8 +112,9 @@ class Scene:
         np.add.at(ksum, self.pairs[:, 1], self.ks)
         np.maximum.at(kmax, self.pairs[:, 0], self.kn)
         np.maximum.at(kmax, self.pairs[:, 1], self.kn)
-        np.add.at(ksum, self.bonds[:, 0], bond_k.sum(axis=1))      # bonds are always active
-        np.add.at(ksum, self.bonds[:, 1], bond_k.sum(axis=1))
+        np.add.at(ksum, self.bonds[:, 0], bond_k[:, :2].sum(axis=1))      # bonds are always active
+        np.add.at(ksum, self.bonds[:, 1], bond_k[:, :2].sum(axis=1))
+        self.bond_kn, self.bond_area, self.bond_d = bond_k[:, 0].copy(), bond_k[:, 2].copy(), db
         self.mass = mass_factor * (kmax + ksum) * dt ** 2
         r_eq = (3 * vol / (4 * np.pi)) ** (1 / 3)
         self.inertia = 0.4 * self.mass * r_eq ** 2 * 4.0   # rotational stiffness ~ k r^2 (x4 margin)
@@ -255,8 +256,18 @@ class Scene:
         return self.observe(ke_max)
 
     def relax(self, dt):
-        """Ludwik (n = 0) relaxation of compressed contacts, exact for fixed total closure."""
+        """Ludwik (n = 0) relaxation, exact for a fixed total displacement, of compressed contacts and
+        of the bonds inside grains (in tension or compression): d(delta_e)/dt = -d (k delta_e/(A k_s))^(1/m)."""
         q = 1.0 / self.m_lud
+        for j, ib in enumerate(self.Ib):
+            bp = ib.phys
+            de = float(ib.geom.penetrationDepth - bp.unp)                 # signed elastic closure
+            if de == 0.0:
+                continue
+            rate = self.bond_d[j] * (self.bond_kn[j] / (self.bond_area[j] * self.k_lud)) ** q
+            a = abs(de)
+            a_new = (a ** (1 - q) + (q - 1) * rate * dt) ** (1 / (1 - q))
+            bp.unp = float(ib.geom.penetrationDepth - np.sign(de) * a_new)
         for c in range(len(self.In)):
             ip = self.In[c].phys
             fn = ip.normalForce.norm()

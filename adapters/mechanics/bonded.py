@@ -7,7 +7,8 @@ resolution). A sub-particle u has volume s_x s_y s_z, translations only (its rot
 its neighbours' relative translations).
 - bonds (inside a grain): between axial lattice neighbours, k_n = E A_perp / s_axis and
   k_s = G A_perp / s_axis with G = E / (2 (1 + nu)); a simple cubic lattice of axial springs has
-  Young's modulus exactly E along each axis (tested) and G in shear;
+  Young's modulus exactly E along each axis (tested) and G in shear; the bonds relax by Ludwik's law
+  (n = 0) at the end of each increment, so the grain is elasto-viscoplastic as in the paper;
 - channel members (between sub-particles of two grains): lattice neighbours (axial, face and body
   diagonals) of different grains whose centre line lies within 60 degrees of the facet normal; each
   carries A_f / n_f of its facet f: the same normal member (no tension, gap 2 h_f, k_n = E A / d),
@@ -31,10 +32,11 @@ OFFSETS = AXIAL + [(1, 1, 0), (1, -1, 0), (1, 0, 1), (1, 0, -1), (0, 1, 1), (0, 
                    (1, 1, 1), (1, 1, -1), (1, -1, 1), (1, -1, -1)]
 
 
-def bond_stiffness(s: np.ndarray, axis: int, E: float, nu: float) -> tuple[float, float]:
-    """(k_n, k_s) of an axial bond of a lattice with spacings s [m]: E A_perp / s_axis, G A_perp / s_axis."""
+def bond_stiffness(s: np.ndarray, axis: int, E: float, nu: float) -> tuple[float, float, float]:
+    """(k_n, k_s, A_perp) of an axial bond of a lattice with spacings s [m]: E A_perp / s_axis,
+    G A_perp / s_axis and its cross-section (for the Ludwik relaxation of the bond)."""
     perp = float(np.prod(np.delete(s, axis)))
-    return E * perp / s[axis], E / (2 * (1 + nu)) * perp / s[axis]
+    return E * perp / s[axis], E / (2 * (1 + nu)) * perp / s[axis], perp
 
 
 def build_units(case, ms, n_sub: int):
@@ -128,7 +130,7 @@ def build_units(case, ms, n_sub: int):
                       normal=t.facet_normal[inner[pair_ch]], centroid=0.5 * (pos[pairs[:, 0]] + pos[pairs[:, 1]]),
                       h0=ms.channels.half_width[pair_ch], blocked=blocked, blocked_rot=np.ones((len(pos), 3), bool),
                       vimp=vimp, on_face=on_face, box=box, pulled_face=pulled)
-    return scene, grain, pair_ch, np.asarray(bonds, dtype=np.int64).reshape(-1, 2), np.asarray(bond_k).reshape(-1, 2)
+    return scene, grain, pair_ch, np.asarray(bonds, dtype=np.int64).reshape(-1, 2), np.asarray(bond_k).reshape(-1, 3)
 
 
 class BondedYadeMechanics(YadeMechanics):
