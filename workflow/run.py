@@ -41,6 +41,7 @@ def run_case(case: Case) -> dict:
     from .solidification import solidify
     t0 = time.perf_counter()
     out = result_dir(case)
+    (out / "traceback.txt").unlink(missing_ok=True)      # from an earlier failed run of this case
     log = RunLog(case, out)
     summary: dict = {"case": case.name, "scene": case["scene"]["kind"], "status": "running"}
     modules = None
