@@ -3,6 +3,7 @@
 #   make test                                     the test suite (what CI runs)
 #   make bench                                    speed benchmarks -> results/bench/
 #   make fig4                                     Fig. 4: K Ss^2 against gs with Carman-Kozeny
+#   make fig8                                     Fig. 8: sigma_max against gs (coupled runs, minutes)
 SHELL := /bin/bash
 PYTHON ?= python3
 VENV := .venv
@@ -12,7 +13,7 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 CASE ?= smoke
 SET ?=
 
-.PHONY: setup system venv case check test test-slow bench fig4 clean
+.PHONY: setup system venv case check test test-slow bench fig4 fig8 clean
 
 setup: system venv
 
@@ -48,6 +49,9 @@ bench: setup
 
 fig4: setup
 	$(PY) -m workflow fig4 $(if $(strip $(SET)),--set $(SET))
+
+fig8: setup
+	$(PY) -m workflow fig8 $(if $(strip $(SET)),--set $(SET))
 
 clean:
 	rm -rf results .pytest_cache

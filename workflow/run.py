@@ -96,11 +96,16 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--set", dest="overrides", nargs="*", default=[])
     sub.add_parser("fig4", help="draw Fig. 4 (cases/fig4.toml): K Ss^2 against gs with Carman-Kozeny").add_argument(
         "--set", dest="overrides", nargs="*", default=[])
+    sub.add_parser("fig8", help="draw Fig. 8 (cases/fig8.toml): sigma_max against gs").add_argument(
+        "--set", dest="overrides", nargs="*", default=[])
     args = ap.parse_args(argv)
     try:
         if args.cmd == "fig4":
             from .fig4 import main as fig4
             return fig4(args.overrides)
+        if args.cmd == "fig8":
+            from .fig8 import main as fig8
+            return fig8(args.overrides)
         overrides = [o for item in args.overrides for o in item.split()]
         case = load_case(args.case, overrides)
         check_scene_effects(case)
