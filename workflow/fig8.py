@@ -9,10 +9,8 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
-
 from .config import load_case
-from .output import result_dir, write_json
+from .output import finish_plot, result_dir, write_json
 
 
 def main(overrides) -> int:
@@ -34,26 +32,20 @@ def main(overrides) -> int:
         except Exception as exc:   # a failed point is reported, not hidden
             rows.append({"gs": gs, "sigma_max_Pa": float("nan"), "end": f"failed: {type(exc).__name__}: {exc}"[:200]})
         print(rows[-1], flush=True)
-    with open(out / "fig8.csv", "w") as fh:
-        fh.write("gs,sigma_max_Pa,strain_at_sigma_max,crack_initiation_strain,end\n")
-        for r in rows:
-            fh.write(f"{r['gs']},{r['sigma_max_Pa']},{r.get('strain_at_sigma_max')},{r.get('crack_initiation_strain')},"
-                     f"\"{r['end']}\"\n")
+    import csv
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    g = np.array([r["gs"] for r in rows])
-    sm = np.array([r["sigma_max_Pa"] for r in rows]) / 1e6
+    keys = ["gs", "sigma_max_Pa", "strain_at_sigma_max", "crack_initiation_strain", "end"]
+    with open(out / "fig8.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
     fig, ax = plt.subplots(figsize=(6, 4.2))
-    ax.plot(g, sm, "o-", label=f"coupled model, {case['geometry']['n_grains']} grains")
-    ax.set_xlabel("solid fraction $g_s$")
-    ax.set_ylabel(r"$\sigma_{max}$ [MPa]")
-    ax.set_title(f"Tensile strength, strain rate {case['mechanics']['strain_rate']:g} /s (Fig. 8)")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out / "fig8.png", dpi=120)
-    plt.close(fig)
+    ax.plot([r["gs"] for r in rows], [r["sigma_max_Pa"] / 1e6 for r in rows], "o-",
+            label=f"coupled model, {case['geometry']['n_grains']} grains")
+    finish_plot(fig, ax, out / "fig8.png", "solid fraction $g_s$", r"$\sigma_{max}$ [MPa]",
+                f"Tensile strength, strain rate {case['mechanics']['strain_rate']:g} /s (Fig. 8)")
     write_json(out / "summary.json", {"rows": rows, "wall_s": time.perf_counter() - t0})
     print(f"wrote {out / 'fig8.png'} and {out / 'fig8.csv'}")
     return 0
