@@ -191,3 +191,14 @@ def test_compressibility_closed_network_opened_uniformly(voronoi, solver_name):
     area = net.tri_area()
     m = np.bincount(net.triangles.ravel(), weights=np.repeat(2 * hv * area / 3, 3), minlength=net.n_nodes)
     assert (m * p).sum() == pytest.approx(-dt * KL * wdot * area.sum(), rel=1e-9)
+
+
+def test_channel_flow_of_a_single_strip_is_its_poiseuille_flux():
+    # channel flow = int |q| dA / sqrt(A): for a uniform strip |q| = Q / W, so it is Q L / sqrt(L W)
+    from adapters.flow import channel_fluxes
+    L, W, H, h = 1e-4, 5e-5, 4e-5, 2e-6
+    net = strip(L, W, H=H)
+    prob = problem(net, h, ("pressure", "pressure", "closed", "closed", "closed", "closed"), (1000.0, 0.0, 0, 0, 0, 0))
+    p = solve("scipy", net, prob, [L, W, H])
+    Q = 2 * h ** 3 / (3 * MU) * W * 1000.0 / L
+    assert channel_fluxes(net, prob, p, 1)[0] == pytest.approx(Q * L / np.sqrt(L * W), rel=1e-9)

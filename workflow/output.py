@@ -86,8 +86,9 @@ def write_grains_vtu(path: Path, ms) -> None:
 
 
 def plot_network(path: Path, net, box, values, label: str, title: str, max_triangles: int = 60000,
-                 cmap: str = "viridis", log: bool = False) -> None:
-    """3D picture of the channel network coloured by a per-triangle value (all channels, or a slab)."""
+                 cmap: str = "viridis") -> None:
+    """3D picture of the channel network coloured by a per-triangle value (all channels, or those cut
+    by the three visible faces when there are more than max_triangles)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -108,12 +109,7 @@ def plot_network(path: Path, net, box, values, label: str, title: str, max_trian
     v = values[keep]
     finite = np.isfinite(v)
     vmin, vmax = (np.nanmin(v[finite]), np.nanmax(v[finite])) if finite.any() else (0, 1)
-    if log:
-        pos = v[finite & (v > 0)]
-        vmin = pos.min() if len(pos) else 1e-30
-        norm = colors.LogNorm(vmin=vmin, vmax=max(vmax, vmin * 10))
-    else:
-        norm = colors.Normalize(vmin=vmin, vmax=vmax if vmax > vmin else vmin + 1)
+    norm = colors.Normalize(vmin=vmin, vmax=vmax if vmax > vmin else vmin + 1)
     cm = plt.get_cmap(cmap)
     fc = cm(norm(np.where(finite, v, vmin)))
     coll = Poly3DCollection(tri[keep] * 1e6, facecolors=fc, edgecolors="none", linewidths=0)

@@ -121,7 +121,6 @@ class IncrementLoop:
         self.C = C
         self.torn = np.zeros(C, dtype=bool)
         self.width = 2 * ms.channels.half_width.copy()
-        self.imposed = imposed_pressure
         self.p_channel = np.full(C, self.p_a if imposed_pressure is None else imposed_pressure, dtype=float)
         self.p_nodal = None
         self.acc = make_accelerator(cp["acceleration"], cp["relaxation"])

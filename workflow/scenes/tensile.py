@@ -8,8 +8,10 @@ Kinds:
 - ``suction``: the same loading under a uniform imposed liquid pressure on every channel and no flow;
   the stress on the pulled face must be -p (verification of the pressure-force coupling).
 Stress = reaction of the pulled face support / face area [Pa], tension positive; strain = u / L.
-Bulk fracture: the stress has fallen below failure.fracture_stress_fraction * sigma_max after the
-maximum, or mechanics.max_strain is reached.
+The test ends at bulk fracture: the stress has fallen below failure.fracture_stress_fraction *
+sigma_max after the maximum, or unstable crack growth (an increment that fails after all halvings
+with a large tear cascade, or with the grains losing equilibrium once tearing has begun past the
+maximum); else at mechanics.max_strain.
 """
 from __future__ import annotations
 
@@ -76,7 +78,7 @@ def run(ctx) -> dict:
             pcm = _pc_max(graph, loop, case)
             hist.add(strain=strain, stress=sigma, p_mean=_mean(res.p_channel, ~res.torn), p_min=_min(res.p_channel, ~res.torn),
                      p_c_max=pcm, n_torn=int(res.torn.sum()), iterations=res.iterations, halvings=res.halvings,
-                     kinetic=st.kinetic_max, elastic=st.elastic, stress_y=st.stress(scene, 3) if scene.blocked[:, 1].any() else np.nan,
+                     kinetic=st.kinetic_max, elastic=st.elastic, stress_y=st.stress(scene, 3) if mech_cfg["bc_y_max"] != "free" else np.nan,
                      residuals=res.residuals, max_overlap=float(st.overlap.max()) if len(st.overlap) else 0.0)
             tear_increment[res.torn & (tear_increment < 0)] = len(hist.rows) - 1
             vm_hist.append(mech.grain_von_mises(st, res.p_mech))
