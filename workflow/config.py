@@ -188,6 +188,11 @@ def _check_consistency(case: Case) -> None:
                         f"T_m + m_l*C0 = {mat['T_m'] + mat['m_l'] * mat['C0']:g} K")
     if not mat["C_eut"] > mat["C0"]:
         raise CaseError(f"material.C_eut = {mat['C_eut']!r}: must exceed C0 = {mat['C0']!r}")
+    mech, cp = case["mechanics"], case["coupling"]
+    if mech["grain_model"] != "lumped" and (mech["solver"] == "reference" or cp["scheme"] == "monolithic"):
+        what = "mechanics.solver = 'reference'" if mech["solver"] == "reference" else "coupling.scheme = 'monolithic'"
+        raise CaseError(f"mechanics.grain_model = {mech['grain_model']!r}: {what} implements the lumped grain model "
+                        f"only, allowed value is 'lumped'")
     kind = case["scene"]["kind"]
     if kind == "permeability":
         faces = [f for f in FACES if case["flow"][f"bc_{f}"] == "pressure"]

@@ -75,8 +75,10 @@ def run_case(case: Case) -> dict:
             summary["solvers_started"] = list(modules.started)
             modules.close()
         summary["wall_s"] = time.perf_counter() - t0
-        summary["solvers"] = {"flow": case["flow"]["solver"] if case["effects"]["flow"] else None,
-                              "mechanics": case["mechanics"]["solver"] if case["effects"]["deformation"] else None}
+        mono = case["coupling"]["scheme"] == "monolithic" and case["effects"]["deformation"]
+        summary["solvers"] = {
+            "flow": ("monolithic" if mono else case["flow"]["solver"]) if case["effects"]["flow"] else None,
+            "mechanics": ("reference" if mono else case["mechanics"]["solver"]) if case["effects"]["deformation"] else None}
         write_json(out / "summary.json", summary)
         log.say(f"end case {case.name}: {summary['status']} in {summary['wall_s']:.2f} s")
     return summary

@@ -125,29 +125,39 @@ class IncrementLoop:
         self.p_nodal = None
         self.acc = make_accelerator(cp["acceleration"], cp["relaxation"])
         if flow is not None:
-            self.P = channel_mean_operator(ms.network, C)
-            self.p_nodal = np.full(ms.network.n_nodes, self.p_a)
-            if graph is None:
-                from ..failure import channel_graph
-                graph = channel_graph(ms.network, C, [])
-            self.adjacency = graph.adjacency
-            self.area = ms.tess.facet_area[ms.channels.facet]
+            self._init_flow(graph)
         self.compressible = case["effects"]["compressibility"]
         self.h_closed = case["flow"]["h_closed_fraction"] * float(ms.channels.half_width.mean())
         # a cluster pressure beyond the bulk modulus is nonsense (local values in near-closed channels,
         # which the flow cannot feed, may legitimately be extreme: k ~ h^3)
         self.p_limit = case["material"]["K_l"]
 
+    def _init_flow(self, graph):
+        ms, C = self.ms, self.C
+        self.P = channel_mean_operator(ms.network, C)
+        self.p_nodal = np.full(ms.network.n_nodes, self.p_a)
+        if graph is None:
+            from ..failure import channel_graph
+            graph = channel_graph(ms.network, C, [])
+        self.adjacency = graph.adjacency
+        self.area = ms.tess.facet_area[ms.channels.facet]
+
     # --- flow half of the operator --------------------------------------------------------------
-    def flow_pressure(self, width, wdot, torn, dt):
+    def flow_problem(self, width, wdot, torn, dt) -> FlowProblem:
+        """The flow problem of an iterate: widths, their rates, isolated nodes held at p_a."""
         net = self.ms.network
         mat = self.case["material"]
-        h_tri = 0.5 * width[net.tri_channel]
-        prob = FlowProblem(h=h_tri, source=wdot[net.tri_channel], p_old=self.p_nodal, mu=mat["mu_l"], K_l=mat["K_l"],
-                           inv_dt=(1.0 / dt) if self.compressible else 0.0, bc_type=self._bc_types(),
-                           bc_value=self._bc_values(), torn=torn[net.tri_channel], h_closed=self.h_closed)
+        prob = FlowProblem(h=0.5 * width[net.tri_channel], source=wdot[net.tri_channel], p_old=self.p_nodal,
+                           mu=mat["mu_l"], K_l=mat["K_l"], inv_dt=(1.0 / dt) if self.compressible else 0.0,
+                           bc_type=self._bc_types(), bc_value=self._bc_values(), torn=torn[net.tri_channel],
+                           h_closed=self.h_closed)
         prob.held = isolated_nodes(net, prob)
         prob.held_value = np.full(net.n_nodes, self.p_a)
+        return prob
+
+    def flow_pressure(self, width, wdot, torn, dt):
+        net = self.ms.network
+        prob = self.flow_problem(width, wdot, torn, dt)
         p = solve_with_crack_front(self.flow, prob, net, self.p_a)
         pc = self.P @ p
         pc[torn] = self.p_a

@@ -25,4 +25,15 @@ def make_mechanics_solver(case, ms) -> MechanicsSolver:
         from .yade import YadeMechanics
         return YadeMechanics(scene, case["material"], {"viscoplasticity": case["effects"]["viscoplasticity"]},
                              dt_step, m["damping"], m["mass_factor"], h_min)
+    if m["solver"] == "reference":
+        return make_reference(case, ms, scene)
     raise KeyError(m["solver"])
+
+
+def make_reference(case, ms, scene=None):
+    """The in-process quasi-static lumped model (also the mechanics half of the monolithic scheme)."""
+    from .reference import ReferenceMechanics
+    m = case["mechanics"]
+    h_min = m["h_min_fraction"] * float(ms.channels.half_width.mean())
+    return ReferenceMechanics(scene or build_scene(case, ms), case["material"], h_min, m["regularisation"],
+                              case["effects"]["viscoplasticity"])

@@ -29,13 +29,19 @@ def run(ctx) -> dict:
     mech_cfg = case["mechanics"]
     mech = ctx.modules.mechanics()
     scene = mech.scene
-    flow = ctx.modules.flow() if case["effects"]["flow"] else None
+    monolithic = ctx.modules.monolithic and case["effects"]["flow"]
+    flow = ctx.modules.flow() if case["effects"]["flow"] and not monolithic else None
     graph = None
     if case["effects"]["failure"]:
         from adapters.failure import channel_graph
         graph = channel_graph(ms.network, len(ms.channels.half_width), case["failure"]["free_faces"])
     imposed = mech_cfg["imposed_pressure"] if kind == "suction" else None
-    loop = IncrementLoop(case, ms, mech, flow, graph, imposed_pressure=imposed)
+    if monolithic:
+        from adapters.coupling.monolithic import MonolithicLoop
+        loop = MonolithicLoop(case, ms, mech, graph)
+    else:
+        loop = IncrementLoop(case, ms, mech, flow, graph, imposed_pressure=imposed)
+    reg = []
     face = scene.pulled_face
     rate = mech_cfg["strain_rate"]
     dt0 = increment_time(case)
@@ -73,6 +79,8 @@ def run(ctx) -> dict:
             st = res.state
             strain = st.time * rate
             sigma = st.stress(scene, face)
+            if hasattr(mech, "last_regularisation"):
+                reg.append(mech.last_regularisation)
             ratio = st.kinetic_max / st.elastic if st.elastic > 0 else 0.0
             ke_ratio.append(ratio)
             pcm = _pc_max(graph, loop, case)
@@ -129,11 +137,15 @@ def run(ctx) -> dict:
     if kind == "suction":
         summary["imposed_pressure_Pa"] = imposed
         summary["stress_over_minus_p"] = hist.rows[-1]["stress"] / (-imposed)
-    if flow is not None:
+    if reg:
+        summary["regularisation"] = mech_cfg["regularisation"]
+        summary["regularisation_force_ratio_max"] = float(max(reg))
+    if flow is not None or monolithic:
         its = [r["iterations"] for r in hist.rows]
         summary.update({
             "coupling_iterations_mean": float(np.mean(its)), "coupling_iterations_max": int(np.max(its)),
-            "acceleration": case["coupling"]["acceleration"], "p_min_Pa": float(np.nanmin([r["p_min"] for r in hist.rows])),
+            "scheme": case["coupling"]["scheme"],
+            "acceleration": case["coupling"]["acceleration"] if not monolithic else None, "p_min_Pa": float(np.nanmin([r["p_min"] for r in hist.rows])),
         })
     if graph is not None:
         summary["crack_initiation_strain"] = init_strain

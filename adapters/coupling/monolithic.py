@@ -1,0 +1,228 @@
+"""Monolithic reference scheme: grain equilibrium and network mass balance as one Newton system per increment.
+
+One process, neither YADE nor FreeFEM: the reference mechanics (adapters/mechanics/reference.py, the
+lumped grain model solved statically) and the network flow assembled as in adapters/flow/base.py
+(the scipy assembly), solved together. Unknowns: q (grain translations and rotations, free degrees of
+freedom) and p (nodal liquid pressure, free nodes). Residuals:
+  mechanics  R_m(q, p) = dPi/dq = -(f_int(q) + L Q p_rel(p) + f_reg(q))                  [N, N m]
+             p_rel = Q p - p_a on every channel of a liquid cluster (Q: the cluster mean of the channel
+             means, the same interface assumption as the partitioned scheme), 0 on torn/closed ones
+  flow       R_f(q, p) = K(h) p + m(h) (p - p_old) + s(w) - q_in                          [m3/s]
+             k_t = 2 h_t^3 / (3 mu), m_i = sum_t (2 h_t / (K_l dt)) A_t / 3,
+             s_i = sum_t (w_c - w_c,start) / dt A_t / 3,  h_t = w_c / 2,  w = max(0, 2 h0 + B_w q)
+Newton matrix (exact but for the jumps of the active sets):
+  [ K_m(active)                 -L Q        ] [dq]   = -[R_m]
+  [ (dR_f/dw) B_w               K + diag(m) ] [dp]      [R_f]
+  dR_f/dw_c over the wet triangles t of c: (h_t^2 / mu) (G_t p_t)_i + (1/(K_l dt)) (A_t/3)(p_i - p_old,i) + A_t / (3 dt)
+Active sets, re-evaluated every Newton iteration: compressed contacts (gap < 0), wet triangles
+(h > h_closed, not torn), nodes held at p_a (no wet triangle, or a cluster with nothing fixing its
+pressure), crack-front nodes (shared by a torn and an intact triangle) found above p_a are held at p_a
+from then on in this round (the partitioned scheme's rule). Rows and columns are equilibrated before
+the sparse LU solve (forces ~1e-2 N, flow rates ~1e-15 m3/s). Converged: the sets are those of the
+previous iterate and both backward errors are below coupling.newton_tol,
+  |R_m| <= tol (|f_int| + |L Q p_rel|),  |R_f| <= tol (|b| + |2 diag(A) p|)   (max norms, free unknowns)
+(the update itself cannot serve: the liquid's stiffness amplifies round-off in q into p). Globalisation:
+a Newton step is shortened so that no width or grain displacement changes by more than h_mean / 4
+(after tears, loose grains would otherwise be sent far through contacts not yet active). Then the failure rule; new tears start a new round from the current
+iterate; an increment that does not converge in coupling.max_iterations is halved (as partitioned).
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from ..failure import apply_failure
+from ..flow.base import stiffness
+from ..flow.scipy_solver import ScipyFlow
+DEBUG = False
+from .loop import CouplingDiverged, IncrementLoop, IncrementResult, crack_front
+
+
+def cluster_operator(P: sp.csr_matrix, lab: np.ndarray, m: int, area: np.ndarray) -> sp.csr_matrix:
+    """Q (C x n_nodes): Q p = area-weighted mean over the cluster of each channel of the channel means
+    P p; rows of channels outside every cluster (lab = -1) are empty."""
+    C = len(lab)
+    sel = np.nonzero(lab >= 0)[0]
+    if m == 0:
+        return sp.csr_matrix((C, P.shape[1]))
+    den = np.bincount(lab[sel], weights=area[sel], minlength=m)
+    M = sp.csr_matrix((area[sel] / den[lab[sel]], (lab[sel], sel)), shape=(m, C))   # cluster means
+    E = sp.csr_matrix((np.ones(len(sel)), (sel, lab[sel])), shape=(C, m))           # back to channels
+    return (E @ (M @ P)).tocsr()
+
+
+class MonolithicLoop(IncrementLoop):
+    """Same interface and halving as :class:`IncrementLoop`; ``mech`` must be the reference mechanics."""
+
+    scheme = "monolithic"
+
+    def __init__(self, case, ms, mech, graph=None):
+        super().__init__(case, ms, mech, flow=None, graph=graph)
+        self._init_flow(graph)
+        self.assembly = ScipyFlow(ms.network, case["geometry"]["box"])   # assembly only, never solves
+        self.tol = case["coupling"]["newton_tol"]
+        self.max_it = case["coupling"]["max_iterations"]
+        self.mu = case["material"]["mu_l"]
+        self.K_l = case["material"]["K_l"]
+        net = ms.network
+        self.tri_third = net.tri_area() / 3.0
+        self.last_regularisation = 0.0
+        self.d_mean = float(mech.d.mean())
+
+    def _flow_jacobian(self, prob, p, w, dt) -> sp.csr_matrix:
+        """dR_f/dw (n_nodes x C) at the current iterate."""
+        net = self.ms.network
+        stiffness(net, np.zeros(len(prob.h)))              # makes sure the pattern (G_t) is cached
+        G = net._stiffness_pattern.G
+        tri = net.triangles
+        wet = (prob.h > prob.h_closed) & ~prob.torn
+        t = np.nonzero(wet)[0]
+        h = prob.h[t]
+        kp = np.einsum("tij,tj->ti", G[t], p[tri[t]]) * (h * h / self.mu)[:, None]
+        comp = (prob.inv_dt / self.K_l) * self.tri_third[t][:, None] * (p[tri[t]] - prob.p_old[tri[t]])
+        src = np.repeat((self.tri_third[t] / dt)[:, None], 3, axis=1)
+        vals = (kp + comp + src).ravel()
+        rows = tri[t].ravel()
+        cols = np.repeat(net.tri_channel[t], 3)
+        return sp.csr_matrix((vals, (rows, cols)), shape=(net.n_nodes, self.C))
+
+    def _evaluate(self, q, p, w_start, dt, torn, front_held, Q, in_cluster, L, q_start, wdof):
+        """Residuals of both balances at (q, p); held nodes take their held value."""
+        mech = self.mech
+        fq = ~mech.fixed
+        w_raw = 2 * mech.scene.h0 + mech.Bw @ q
+        w = np.maximum(w_raw, 0.0)
+        prob = self.flow_problem(w, (w - w_start) / dt, torn, dt)
+        prob.held = prob.held | front_held
+        A, b, held, value = self.assembly.assemble(prob)
+        p = p.copy()
+        p[held] = value[held]
+        fp = ~held
+        p_rel = np.where(in_cluster, Q @ p - self.p_a, 0.0)
+        f_int = mech.internal_force(q, torn)
+        f_p = L @ p_rel
+        R_m = -(f_int + f_p + mech.regularisation_force(q, q_start))[fq] * wdof
+        R_f = (A @ p - b)[fp]
+        m_scale = max(float(np.abs(f_int[fq] * wdof).max()), float(np.abs(f_p[fq] * wdof).max()), 1e-300)
+        f_scale = max(float(np.abs(b[fp]).max()) + float(np.abs(2 * A.diagonal()[fp] * p[fp]).max()), 1e-300) \
+            if fp.any() else 1.0
+        return dict(q=q, p=p, prob=prob, A=A, held=held, w=w, w_raw=w_raw, R_m=R_m, R_f=R_f, m_scale=m_scale,
+                    f_scale=f_scale, front=crack_front(self.ms.network, prob))
+
+    def _solve_round(self, dt, torn, lab, m, w_start, q, p, q_start, t_end, L):
+        """Newton on (q, p) for a fixed torn set with Armijo backtracking on the scaled residuals.
+        Returns q, p, iterations and the backward error reached."""
+        mech = self.mech
+        Q = cluster_operator(self.P, lab, m, self.area)
+        in_cluster = lab >= 0
+        fq = ~mech.fixed
+        q = q.copy()
+        q[mech.fixed] = mech.prescribed(t_end)[mech.fixed]
+        # torques are measured as forces at the mean nuclei distance
+        wdof = np.tile(np.r_[np.ones(3), np.full(3, 1.0 / self.d_mean)], mech.N)[fq]
+        front_held = np.zeros(self.ms.network.n_nodes, dtype=bool)
+        args = (w_start, dt, torn, front_held, Q, in_cluster, L, q_start, wdof)
+        ev = self._evaluate(q, p, *args)
+        prev = None
+        be = np.inf
+        for it in range(1, self.max_it + 2):
+            q, p = ev["q"], ev["p"]
+            active = mech.gap(q) < 0
+            wet = ev["prob"].h > ev["prob"].h_closed
+            be_m = float(np.abs(ev["R_m"]).max()) / ev["m_scale"] if len(ev["R_m"]) else 0.0
+            be_f = float(np.abs(ev["R_f"]).max()) / ev["f_scale"] if len(ev["R_f"]) else 0.0
+            be = max(be_m, be_f)
+            if DEBUG:
+                print(f"  it {it}: be_m {be_m:.3e} be_f {be_f:.3e} active {int(active.sum())} wet {int(wet.sum())} "
+                      f"held {int(ev['held'].sum())}")
+            if not np.all(np.isfinite(p)) or np.abs(p).max() > 10 * self.p_limit:
+                raise CouplingDiverged(f"unphysical pressure {np.abs(p).max():.3e} Pa in the monolithic Newton "
+                                       f"iterations", 0, "pressure")
+            # the crack front holds no over-pressure: nodes pushed above p_a join the held set
+            over = ev["front"] & ~front_held & ~ev["held"] & (p > self.p_a)
+            if over.any():
+                front_held |= over
+                ev = self._evaluate(q, p, *args)
+                prev = None
+                continue
+            if be <= self.tol and prev is not None and np.array_equal(prev[0], active) and np.array_equal(prev[1], wet):
+                return q, p, it - 1, be
+            if it > self.max_it:
+                break
+            prev = (active, wet)
+            # the block Newton system (exact Jacobian for these sets), equilibrated and factorised
+            prob, A, held = ev["prob"], ev["A"], ev["held"]
+            fp = ~held
+            Km = mech.stiffness(torn, active)
+            Jmp = -(L @ Q)
+            Jfq = self._flow_jacobian(prob, p, ev["w"], dt) @ sp.diags((ev["w_raw"] > 0).astype(float)) @ mech.Bw
+            J = sp.bmat([[Km[fq][:, fq], Jmp[fq][:, fp]], [Jfq[fp][:, fq], A[fp][:, fp]]], format="csr")
+            r = np.concatenate([ev["R_m"] / wdof, ev["R_f"]])
+            rs = 1.0 / np.maximum(abs(J).max(axis=1).toarray().ravel(), 1e-300)
+            Jr = sp.diags(rs) @ J
+            cs = 1.0 / np.maximum(abs(Jr).max(axis=0).toarray().ravel(), 1e-300)
+            try:
+                dz = cs * spla.spsolve((Jr @ sp.diags(cs)).tocsc(), -rs * r)
+            except RuntimeError as exc:        # singular factor
+                raise CouplingDiverged(f"monolithic Newton matrix is singular ({exc})", 0, "iterations") from None
+            if not np.all(np.isfinite(dz)):
+                raise CouplingDiverged("monolithic Newton step is not finite", 0, "pressure")
+            dq = np.zeros_like(q)
+            dq[fq] = dz[:int(fq.sum())]
+            dp = np.zeros_like(p)
+            dp[fp] = dz[int(fq.sum()):]
+            # Armijo backtracking on phi = |R_m / m_scale|^2 + |R_f / f_scale|^2 (scales of this iterate)
+            ms_, fs_ = ev["m_scale"], ev["f_scale"]
+
+            def phi(e):
+                return float((e["R_m"] / ms_) @ (e["R_m"] / ms_)) + float((e["R_f"] / fs_) @ (e["R_f"] / fs_))
+            phi0 = phi(ev)
+            alpha = 1.0
+            while True:
+                trial = self._evaluate(q + alpha * dq, p + alpha * dp, *args)
+                if phi(trial) <= (1 - 1e-4 * alpha) * phi0 or alpha < 1e-3:
+                    break
+                alpha *= 0.5
+            ev = trial
+        raise CouplingDiverged(f"monolithic Newton did not converge in {self.max_it} iterations (backward error "
+                               f"{be:.3e} > coupling.newton_tol = {self.tol:g})", 0, "iterations")
+
+    def _try(self, dt: float) -> IncrementResult:
+        mech = self.mech
+        mech.save()
+        w_start = self.width.copy()
+        torn = self.torn.copy()
+        q_start = mech.q.copy()
+        t_end = mech.time + dt
+        L = mech.pressure_load(q_start)
+        lab, m = self.clusters(w_start, torn)
+        q, p = q_start.copy(), self.p_nodal.copy()
+        n_new, total, updates = 0, 0, []
+        while True:
+            try:
+                q, p, its, upd = self._solve_round(dt, torn, lab, m, w_start, q, p, q_start, t_end, L)
+            except CouplingDiverged as exc:
+                raise CouplingDiverged(str(exc), n_new, exc.reason) from None
+            total += its
+            updates.append(upd)
+            w = np.maximum(2 * mech.scene.h0 + mech.Bw @ q, 0.0)
+            pc = self.P @ p
+            pc[torn] = self.p_a
+            if self.graph is not None and self.case["effects"]["failure"]:
+                new = apply_failure(self.graph, pc, 0.5 * w, torn, self.gamma, self.p_a)
+                if (new & ~torn).any():
+                    n_new += int((new & ~torn).sum())
+                    torn = new
+                    lab, m = self.clusters(w, torn)
+                    continue
+            break
+        Q = cluster_operator(self.P, lab, m, self.area)
+        p_mech = np.where(lab >= 0, Q @ p - self.p_a, 0.0)
+        st = mech.accept(q, q_start, t_end, torn, p_mech, dt)
+        self.last_regularisation = mech.last_regularisation
+        self.torn = torn
+        self.width = st.width
+        self.p_channel = pc
+        self.p_nodal = p
+        return IncrementResult(dt, st, pc.copy(), p.copy(), torn.copy(), n_new, total, updates, p_mech=p_mech)

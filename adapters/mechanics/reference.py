@@ -1,0 +1,236 @@
+"""Reference mechanics: the lumped grain model of docs/deformation.md solved quasi-statically in process.
+
+No YADE and no dynamics: every increment is the exact static equilibrium of the same discrete model
+the YADE server integrates with damped, mass-scaled explicit dynamics (linearised kinematics: the
+strains are ~1e-2 and the rotations smaller). Degrees of freedom per grain: translation u and small
+rotation theta, q = (u_0, theta_0, u_1, ...) [m, rad].
+
+Channel c between grains a and b, centre line e = (x_b - x_a) / d, facet normal n, area A [m2],
+half-width h0 [m], relaxation shift s_c [m] (Ludwik creep of the contact, accumulated):
+  normal member   g_c = (u_b - u_a) . e,  F_n = k_n max(0, -(g_c + 2 h0 + s_c)),  k_n = E A / d
+  shear member    s_c = (I - e e)(u_b - u_a) + (d / 2) e x (theta_a + theta_b)   (relative tangential
+                  displacement at the centre-line midpoint, YADE's contact point for equal radii),
+                  force on b: -k_s s_c, k_s = E_c A / (2 max(h0, h_min)); k_s = 0 once torn
+  pressure        force -(p_c - p_a) A n on a and +(p_c - p_a) A n on b at the facet centroid x_f,
+                  moments about the nuclei at the start of the increment (as the YADE server)
+  width           w_c = max(0, 2 h0 + (u_b - u_a) . n)
+Energy  Pi(q) = sum_c k_n/2 min(0, g_c + 2 h0 + s_c)^2 + k_s/2 |s_c|^2 - f_p . q + eps/2 sum_i K_ii (q_i - q_i,start)^2
+(convex, piecewise quadratic). The last term is the stated regularisation (``mechanics.regularisation``
+= eps): a drag proportional to the increment's displacement with the grain's own diagonal stiffness
+K_ii (all channels intact), so grains left without any support after tearing (a mechanism) stay
+determined; it vanishes as eps -> 0 and its largest force over the contact forces is reported.
+Equilibrium = min Pi over the free degrees of freedom (supports: blocked translations follow the
+imposed velocity, blocked rotations stay zero): Newton on the active contact set with an Armijo line
+search on Pi, sparse direct solves (SuperLU). After the increment, compressed contacts creep by
+Ludwik's law exactly as in the YADE server: d(delta_e)/dt = -d (k_n delta_e / (A k_lud))^(1/m).
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from .base import MechanicsSolver, MechScene, MechState, von_mises
+
+
+def cross_matrix(v: np.ndarray) -> np.ndarray:
+    """(C, 3, 3) matrices S with S @ x = v x x."""
+    S = np.zeros((len(v), 3, 3))
+    S[:, 0, 1], S[:, 0, 2] = -v[:, 2], v[:, 1]
+    S[:, 1, 0], S[:, 1, 2] = v[:, 2], -v[:, 0]
+    S[:, 2, 0], S[:, 2, 1] = -v[:, 1], v[:, 0]
+    return S
+
+
+class ReferenceMechanics(MechanicsSolver):
+    name = "reference"
+
+    def __init__(self, scene: MechScene, material: dict, h_min: float, regularisation: float = 1e-6,
+                 viscoplastic: bool = True, max_newton: int = 200):
+        s = scene
+        self.scene = s
+        N, C = len(s.pos), len(s.pairs)
+        self.N, self.C = N, C
+        a, b = s.pairs[:, 0], s.pairs[:, 1]
+        dx = s.pos[b] - s.pos[a]
+        self.d = np.linalg.norm(dx, axis=1)
+        self.e = dx / self.d[:, None]
+        self.kn = material["E"] * s.area / self.d
+        self.ks = material["E_c"] * s.area / (2 * np.maximum(s.h0, h_min))
+        self.k_lud, self.m_lud = material["k_s"], material["m"]
+        self.viscoplastic = viscoplastic
+        self.eps = regularisation
+        self.max_newton = max_newton
+        n6 = 6 * N
+        # normal member: g = Bn q
+        rows = np.repeat(np.arange(C), 6)
+        cols = np.column_stack([6 * b[:, None] + np.arange(3), 6 * a[:, None] + np.arange(3)]).ravel()
+        vals = np.column_stack([self.e, -self.e]).ravel()
+        self.Bn = sp.csr_matrix((vals, (rows, cols)), shape=(C, n6))
+        # opening along the facet normal (the width): (u_b - u_a) . n
+        self.Bw = sp.csr_matrix((np.column_stack([s.normal, -s.normal]).ravel(), (rows, cols)), shape=(C, n6))
+        # shear member: s = T (u_b - u_a) + (d/2) S(e) (theta_a + theta_b), T = I - e e
+        T = np.eye(3)[None] - np.einsum("ci,cj->cij", self.e, self.e)
+        R = 0.5 * self.d[:, None, None] * cross_matrix(self.e)
+        r3 = np.arange(3 * C).reshape(C, 3)
+        blocks = [(T, 6 * b), (-T, 6 * a), (R, 6 * a + 3), (R, 6 * b + 3)]
+        rr, cc, vv = [], [], []
+        for M, off in blocks:
+            rr.append(np.repeat(r3, 3, axis=1).ravel())
+            cc.append((off[:, None, None] + np.arange(3)[None, None, :]).repeat(3, axis=1).reshape(C, 9).ravel())
+            vv.append(M.reshape(C, 9).ravel())
+        self.Bs = sp.csr_matrix((np.concatenate(vv), (np.concatenate(rr), np.concatenate(cc))), shape=(3 * C, n6))
+        fixed = np.zeros((N, 6), dtype=bool)
+        fixed[:, :3] = s.blocked
+        fixed[:, 3:] = s.blocked_rot
+        self.fixed = fixed.ravel()
+        self.free = ~self.fixed
+        v = np.zeros((N, 6))
+        v[:, :3] = np.where(s.blocked, s.vimp, 0.0)
+        self.v_fixed = v.ravel()
+        # regularisation weights: the diagonal of the stiffness with every channel intact and in contact
+        full = (self.Bn.T @ sp.diags(self.kn) @ self.Bn + self.Bs.T @ sp.diags(np.repeat(self.ks, 3)) @ self.Bs)
+        self.Kdiag = np.asarray(full.diagonal()).ravel()
+        self.q = np.zeros(n6)
+        self.shift = np.zeros(C)           # Ludwik relaxation shift s_c [m]
+        self.torn = np.zeros(C, dtype=bool)
+        self.time = 0.0
+        self.saved = None
+        self.last_regularisation = 0.0
+        self.last_newton = 0
+
+    # ---- pieces shared with the monolithic scheme ----------------------------------------------------
+    def prescribed(self, t: float) -> np.ndarray:
+        return self.v_fixed * t
+
+    def gap(self, q: np.ndarray) -> np.ndarray:
+        """g_c + 2 h0 + s_c: negative = the channel has closed and the contact is compressed [m]."""
+        return self.Bn @ q + 2 * self.scene.h0 + self.shift
+
+    def width(self, q: np.ndarray) -> np.ndarray:
+        return np.maximum(2 * self.scene.h0 + self.Bw @ q, 0.0)
+
+    def pressure_load(self, q_start: np.ndarray) -> sp.csr_matrix:
+        """L (6N x C): generalised force of a unit relative pressure on each channel (moments about the
+        nuclei at the start of the increment) [N/Pa, N m/Pa]."""
+        s = self.scene
+        C = self.C
+        a, b = s.pairs[:, 0], s.pairs[:, 1]
+        x = s.pos + q_start.reshape(-1, 6)[:, :3]
+        fa = -s.area[:, None] * s.normal
+        ta = np.cross(s.centroid - x[a], fa)
+        tb = np.cross(s.centroid - x[b], -fa)
+        cols = np.repeat(np.arange(C), 12)
+        rows = np.column_stack([6 * a[:, None] + np.arange(6), 6 * b[:, None] + np.arange(6)]).ravel()
+        vals = np.column_stack([fa, ta, -fa, tb]).ravel()
+        return sp.csr_matrix((vals, (rows, cols)), shape=(6 * self.N, C))
+
+    def stiffness(self, torn: np.ndarray, active: np.ndarray) -> sp.csr_matrix:
+        """Hessian of Pi for a given torn and active-contact set (with the regularisation)."""
+        ks = np.where(torn, 0.0, self.ks)
+        K = (self.Bn.T @ sp.diags(np.where(active, self.kn, 0.0)) @ self.Bn
+             + self.Bs.T @ sp.diags(np.repeat(ks, 3)) @ self.Bs + sp.diags(self.eps * self.Kdiag))
+        return K.tocsr()
+
+    def internal_force(self, q: np.ndarray, torn: np.ndarray) -> np.ndarray:
+        """-dPi_elastic/dq: contact and shear forces on every degree of freedom [N, N m]."""
+        fn = self.kn * np.maximum(0.0, -self.gap(q))
+        ks = np.where(torn, 0.0, self.ks)
+        return self.Bn.T @ fn - self.Bs.T @ (np.repeat(ks, 3) * (self.Bs @ q))
+
+    def regularisation_force(self, q, q_start):
+        return -self.eps * self.Kdiag * (q - q_start)
+
+    def energy(self, q, q_start, f_ext, torn):
+        g = np.minimum(0.0, self.gap(q))
+        ks = np.where(torn, 0.0, self.ks)
+        sv = (self.Bs @ q).reshape(-1, 3)
+        return (0.5 * float((self.kn * g * g).sum()) + 0.5 * float((ks * (sv * sv).sum(axis=1)).sum())
+                + 0.5 * self.eps * float((self.Kdiag * (q - q_start) ** 2).sum()) - float(f_ext @ q))
+
+    # ---- the mechanics interface -------------------------------------------------------------------
+    def advance(self, p_rel, torn, dt, relax=True) -> MechState:
+        torn = self.torn | np.asarray(torn, bool)
+        q_start = self.q.copy()
+        t_end = self.time + dt
+        f_ext = self.pressure_load(q_start) @ np.asarray(p_rel, float)
+        q = self.equilibrium(f_ext, q_start, t_end, torn)
+        return self.accept(q, q_start, t_end, torn, np.asarray(p_rel, float), dt if relax else 0.0)
+
+    def equilibrium(self, f_ext, q_start, t_end, torn) -> np.ndarray:
+        """Minimise Pi over the free degrees of freedom: Newton on the active set + Armijo line search."""
+        q = q_start.copy()
+        q[self.fixed] = self.prescribed(t_end)[self.fixed]
+        free = self.free
+        for it in range(1, self.max_newton + 1):
+            active = self.gap(q) < 0
+            K = self.stiffness(torn, active)
+            grad = -(self.internal_force(q, torn) + f_ext + self.regularisation_force(q, q_start))
+            step = np.zeros_like(q)
+            step[free] = spla.spsolve(K[free][:, free].tocsc(), -grad[free])
+            pi0 = self.energy(q, q_start, f_ext, torn)
+            slope = float(grad[free] @ step[free])
+            alpha = 1.0
+            while alpha > 1e-8:
+                trial = q + alpha * step
+                if self.energy(trial, q_start, f_ext, torn) <= pi0 + 1e-4 * alpha * slope:
+                    break
+                alpha *= 0.5
+            q = q + alpha * step
+            self.last_newton = it
+            if alpha == 1.0 and np.array_equal(self.gap(q) < 0, active):
+                # a full step that keeps its active set: Pi is quadratic there, the step was exact
+                return q
+        raise FloatingPointError(f"reference mechanics: no equilibrium in {self.max_newton} Newton steps")
+
+    def accept(self, q, q_start, t_end, torn, p_rel, relax_dt) -> MechState:
+        """Take q as the state at t_end, creep the contacts over relax_dt and describe the state."""
+        st = self.observe(q, q_start, torn, p_rel)
+        self.q, self.torn, self.time = q.copy(), torn.copy(), t_end
+        st.time = t_end
+        if relax_dt > 0 and self.viscoplastic:
+            self.relax(st.normal_force, relax_dt)
+        return st
+
+    def observe(self, q, q_start, torn, p_rel) -> MechState:
+        s = self.scene
+        fn = self.kn * np.maximum(0.0, -self.gap(q))
+        ks = np.where(torn, 0.0, self.ks)
+        sv = (self.Bs @ q).reshape(-1, 3)
+        shear_b = -ks[:, None] * sv
+        f_int = self.internal_force(q, torn)
+        f_reg = self.regularisation_force(q, q_start)
+        total = f_int + self.pressure_load(q_start) @ p_rel
+        scale = max(float(np.abs(f_int).max()), float(np.abs(total).max()), 1e-300)
+        self.last_regularisation = float(np.abs(f_reg).max()) / scale
+        elastic = 0.5 * float((fn * fn / self.kn).sum()) + 0.5 * float((ks * (sv * sv).sum(axis=1)).sum())
+        u = q.reshape(-1, 6)[:, :3]
+        return MechState(width=self.width(q), normal_force=fn, shear_force=np.linalg.norm(shear_b, axis=1),
+                         overlap=np.maximum(0.0, -self.gap(q)), grain_force=total.reshape(-1, 6)[:, :3].copy(),
+                         positions=s.pos + u, kinetic_max=0.0, elastic=elastic, time=self.time,
+                         contact_force_b=fn[:, None] * self.e + shear_b)
+
+    def relax(self, fn, dt):
+        """Ludwik (n = 0) creep of the compressed contacts, exact for a fixed closure (as the YADE server)."""
+        qx = 1.0 / self.m_lud
+        on = fn > 0
+        de = fn[on] / self.kn[on]
+        rate = self.d[on] * (self.kn[on] / (self.scene.area[on] * self.k_lud)) ** qx
+        de_new = (de ** (1 - qx) + (qx - 1) * rate * dt) ** (1 / (1 - qx))
+        self.shift[on] += de - de_new
+
+    def grain_von_mises(self, st: MechState, p_rel) -> np.ndarray:
+        return von_mises(st.grain_stress(self.scene, p_rel))
+
+    def grain_displacement(self, st: MechState) -> np.ndarray:
+        return st.positions - self.scene.pos
+
+    def save(self):
+        self.saved = (self.q.copy(), self.shift.copy(), self.torn.copy(), self.time)
+
+    def restore(self):
+        q, shift, torn, t = self.saved
+        self.q, self.shift, self.torn, self.time = q.copy(), shift.copy(), torn.copy(), t
+
+    def close(self):
+        pass
