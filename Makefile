@@ -4,6 +4,7 @@
 #   make bench                                    speed benchmarks -> results/bench/
 #   make fig4                                     Fig. 4: K Ss^2 against gs with Carman-Kozeny
 #   make fig8                                     Fig. 8: sigma_max against gs (coupled runs, minutes)
+#   make compare CASE=gs094                       partitioned against the monolithic reference -> results/<CASE>/compare/
 SHELL := /bin/bash
 PYTHON ?= python3
 VENV := .venv
@@ -13,7 +14,7 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 CASE ?= smoke
 SET ?=
 
-.PHONY: setup system venv case check test test-slow bench fig4 fig8 clean
+.PHONY: setup system venv case check test test-slow bench fig4 fig8 compare clean
 
 setup: system venv
 
@@ -52,6 +53,9 @@ fig4: setup
 
 fig8: setup
 	$(PY) -m workflow fig8 $(if $(strip $(SET)),--set $(SET))
+
+compare: setup
+	$(PY) -m workflow compare $(CASE) $(if $(strip $(SET)),--set $(SET))
 
 clean:
 	rm -rf results .pytest_cache

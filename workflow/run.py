@@ -100,7 +100,13 @@ def main(argv: list[str] | None = None) -> int:
         "--set", dest="overrides", nargs="*", default=[])
     sub.add_parser("fig8", help="draw Fig. 8 (cases/fig8.toml): sigma_max against gs").add_argument(
         "--set", dest="overrides", nargs="*", default=[])
+    cmp_ = sub.add_parser("compare", help="run a coupled case partitioned and monolithic -> results/<CASE>/compare/")
+    cmp_.add_argument("case")
+    cmp_.add_argument("--set", dest="overrides", nargs="*", default=[])
     args = ap.parse_args(argv)
+    if args.cmd == "compare":
+        from .compare import main as compare
+        return compare(args.case, [o for item in args.overrides for o in item.split()])
     try:
         if args.cmd == "fig4":
             from .fig4 import main as fig4

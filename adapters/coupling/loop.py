@@ -143,11 +143,15 @@ class IncrementLoop:
         self.area = ms.tess.facet_area[ms.channels.facet]
 
     # --- flow half of the operator --------------------------------------------------------------
-    def flow_problem(self, width, wdot, torn, dt) -> FlowProblem:
-        """The flow problem of an iterate: widths, their rates, isolated nodes held at p_a."""
+    def flow_problem(self, width, wdot, torn, dt, wet=None) -> FlowProblem:
+        """The flow problem of an iterate: widths, their rates, isolated nodes held at p_a. ``wet`` (per
+        triangle) imposes the wet set: h is raised just above h_closed where wet, set to 0 where not."""
         net = self.ms.network
         mat = self.case["material"]
-        prob = FlowProblem(h=0.5 * width[net.tri_channel], source=wdot[net.tri_channel], p_old=self.p_nodal,
+        h = 0.5 * width[net.tri_channel]
+        if wet is not None:
+            h = np.where(wet, np.maximum(h, self.h_closed * (1 + 1e-9) + 1e-300), 0.0)
+        prob = FlowProblem(h=h, source=wdot[net.tri_channel], p_old=self.p_nodal,
                            mu=mat["mu_l"], K_l=mat["K_l"], inv_dt=(1.0 / dt) if self.compressible else 0.0,
                            bc_type=self._bc_types(), bc_value=self._bc_values(), torn=torn[net.tri_channel],
                            h_closed=self.h_closed)

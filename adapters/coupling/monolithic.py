@@ -16,15 +16,18 @@ Newton matrix (exact but for the jumps of the active sets):
   dR_f/dw_c over the wet triangles t of c: (h_t^2 / mu) (G_t p_t)_i + (1/(K_l dt)) (A_t/3)(p_i - p_old,i) + A_t / (3 dt)
 Active sets, re-evaluated every Newton iteration: compressed contacts (gap < 0), wet triangles
 (h > h_closed, not torn), nodes held at p_a (no wet triangle, or a cluster with nothing fixing its
-pressure), crack-front nodes (shared by a torn and an intact triangle) found above p_a are held at p_a
-from then on in this round (the partitioned scheme's rule). Rows and columns are equilibrated before
+pressure), crack-front nodes (shared by a torn and an intact triangle) found above p_a are held at p_a,
+and released again when, at convergence, their reaction says the crack would have to supply liquid
+(complementarity: held <=> liquid expelled, free <=> p <= p_a). The wet set is held fixed within a
+Newton solve and updated from its answer until it settles. Rows and columns are equilibrated before
 the sparse LU solve (forces ~1e-2 N, flow rates ~1e-15 m3/s). Converged: the sets are those of the
 previous iterate and both backward errors are below coupling.newton_tol,
-  |R_m| <= tol (|f_int| + |L Q p_rel|),  |R_f| <= tol (|b| + |2 diag(A) p|)   (max norms, free unknowns)
+  |R_m| <= tol max(|f_int|, |L Q p_rel|),  |R_f| <= tol (|b| + 1e-6 |2 diag(A) p|), b = m p_old - s
+(max norms over the free unknowns; the second flow term only lifts the measure above round-off)
 (the update itself cannot serve: the liquid's stiffness amplifies round-off in q into p). Globalisation:
 a Newton step is shortened so that no width or grain displacement changes by more than h_mean / 4
 (after tears, loose grains would otherwise be sent far through contacts not yet active). Then the failure rule; new tears start a new round from the current
-iterate; an increment that does not converge in coupling.max_iterations is halved (as partitioned).
+iterate; an increment that does not converge in coupling.newton_max_iterations is halved (as partitioned).
 """
 from __future__ import annotations
 
@@ -35,7 +38,6 @@ import scipy.sparse.linalg as spla
 from ..failure import apply_failure
 from ..flow.base import stiffness
 from ..flow.scipy_solver import ScipyFlow
-DEBUG = False
 from .loop import CouplingDiverged, IncrementLoop, IncrementResult, crack_front
 
 
@@ -62,16 +64,17 @@ class MonolithicLoop(IncrementLoop):
         self._init_flow(graph)
         self.assembly = ScipyFlow(ms.network, case["geometry"]["box"])   # assembly only, never solves
         self.tol = case["coupling"]["newton_tol"]
-        self.max_it = case["coupling"]["max_iterations"]
+        self.max_it = case["coupling"]["newton_max_iterations"]
         self.mu = case["material"]["mu_l"]
         self.K_l = case["material"]["K_l"]
         net = ms.network
         self.tri_third = net.tri_area() / 3.0
         self.last_regularisation = 0.0
+        self._wet = None
         self.d_mean = float(mech.d.mean())
 
     def _flow_jacobian(self, prob, p, w, dt) -> sp.csr_matrix:
-        """dR_f/dw (n_nodes x C) at the current iterate."""
+        """dR_f/dw (n_nodes x C) at the current iterate (no h-derivative where the imposed wet set holds h)."""
         net = self.ms.network
         stiffness(net, np.zeros(len(prob.h)))              # makes sure the pattern (G_t) is cached
         G = net._stiffness_pattern.G
@@ -79,8 +82,9 @@ class MonolithicLoop(IncrementLoop):
         wet = (prob.h > prob.h_closed) & ~prob.torn
         t = np.nonzero(wet)[0]
         h = prob.h[t]
-        kp = np.einsum("tij,tj->ti", G[t], p[tri[t]]) * (h * h / self.mu)[:, None]
-        comp = (prob.inv_dt / self.K_l) * self.tri_third[t][:, None] * (p[tri[t]] - prob.p_old[tri[t]])
+        live = (0.5 * w[net.tri_channel[t]] > prob.h_closed).astype(float)[:, None]     # h is not held
+        kp = live * np.einsum("tij,tj->ti", G[t], p[tri[t]]) * (h * h / self.mu)[:, None]
+        comp = live * (prob.inv_dt / self.K_l) * self.tri_third[t][:, None] * (p[tri[t]] - prob.p_old[tri[t]])
         src = np.repeat((self.tri_third[t] / dt)[:, None], 3, axis=1)
         vals = (kp + comp + src).ravel()
         rows = tri[t].ravel()
@@ -93,7 +97,7 @@ class MonolithicLoop(IncrementLoop):
         fq = ~mech.fixed
         w_raw = 2 * mech.scene.h0 + mech.Bw @ q
         w = np.maximum(w_raw, 0.0)
-        prob = self.flow_problem(w, (w - w_start) / dt, torn, dt)
+        prob = self.flow_problem(w, (w - w_start) / dt, torn, dt, wet=self._wet)
         prob.held = prob.held | front_held
         A, b, held, value = self.assembly.assemble(prob)
         p = p.copy()
@@ -105,12 +109,36 @@ class MonolithicLoop(IncrementLoop):
         R_m = -(f_int + f_p + mech.regularisation_force(q, q_start))[fq] * wdof
         R_f = (A @ p - b)[fp]
         m_scale = max(float(np.abs(f_int[fq] * wdof).max()), float(np.abs(f_p[fq] * wdof).max()), 1e-300)
-        f_scale = max(float(np.abs(b[fp]).max()) + float(np.abs(2 * A.diagonal()[fp] * p[fp]).max()), 1e-300) \
-            if fp.any() else 1.0
+        # |b| = |m p_old - s| is the compressibility scale that fixes the uniform part of p (a measure on
+        # |A||p| alone would leave that part uncertain by tol x stiffness / compressibility ~ 1e5-1e8 tol);
+        # 1e-6 |2 diag(A) p| keeps the measure above the round-off of A p (~1e-16 |A||p|)
+        f_scale = max(float(np.abs(b[fp]).max()) + 1e-6 * float(np.abs(2 * A.diagonal()[fp] * p[fp]).max()),
+                      1e-300) if fp.any() else 1.0
+        # reaction at the held front nodes: the volume rate the crack would have to supply [m3/s]
+        supply = (A @ p - b)[front_held]
         return dict(q=q, p=p, prob=prob, A=A, held=held, w=w, w_raw=w_raw, R_m=R_m, R_f=R_f, m_scale=m_scale,
-                    f_scale=f_scale, front=crack_front(self.ms.network, prob))
+                    f_scale=f_scale, front=crack_front(self.ms.network, prob), supply=supply)
 
-    def _solve_round(self, dt, torn, lab, m, w_start, q, p, q_start, t_end, L):
+    def _solve_round(self, dt, torn, lab, m, w_start, q, p, q_start, t_end, L, passes: int = 8):
+        """The wet set (h > h_closed) is held fixed during a Newton solve and updated from its answer until
+        it no longer changes: switching it inside Newton makes the residual jump (nodes become held)."""
+        net = self.ms.network
+        tri_torn = torn[net.tri_channel]
+        w0 = np.maximum(2 * self.mech.scene.h0 + self.mech.Bw @ q, 0.0)
+        self._wet = (0.5 * w0[net.tri_channel] > self.h_closed) & ~tri_torn
+        total = 0
+        for _ in range(passes):
+            q, p, its, be = self._newton(dt, torn, lab, m, w_start, q, p, q_start, t_end, L)
+            total += its
+            w = np.maximum(2 * self.mech.scene.h0 + self.mech.Bw @ q, 0.0)
+            wet = (0.5 * w[net.tri_channel] > self.h_closed) & ~tri_torn
+            if np.array_equal(wet, self._wet):
+                return q, p, total, be
+            self._wet = wet
+        raise CouplingDiverged(f"the wet channel set did not settle in {passes} monolithic Newton solves "
+                               f"({int((wet != self._wet).sum())} triangles still switching)", 0, "iterations")
+
+    def _newton(self, dt, torn, lab, m, w_start, q, p, q_start, t_end, L):
         """Newton on (q, p) for a fixed torn set with Armijo backtracking on the scaled residuals.
         Returns q, p, iterations and the backward error reached."""
         mech = self.mech
@@ -122,6 +150,7 @@ class MonolithicLoop(IncrementLoop):
         # torques are measured as forces at the mean nuclei distance
         wdof = np.tile(np.r_[np.ones(3), np.full(3, 1.0 / self.d_mean)], mech.N)[fq]
         front_held = np.zeros(self.ms.network.n_nodes, dtype=bool)
+        releases = 0
         args = (w_start, dt, torn, front_held, Q, in_cluster, L, q_start, wdof)
         ev = self._evaluate(q, p, *args)
         prev = None
@@ -133,9 +162,6 @@ class MonolithicLoop(IncrementLoop):
             be_m = float(np.abs(ev["R_m"]).max()) / ev["m_scale"] if len(ev["R_m"]) else 0.0
             be_f = float(np.abs(ev["R_f"]).max()) / ev["f_scale"] if len(ev["R_f"]) else 0.0
             be = max(be_m, be_f)
-            if DEBUG:
-                print(f"  it {it}: be_m {be_m:.3e} be_f {be_f:.3e} active {int(active.sum())} wet {int(wet.sum())} "
-                      f"held {int(ev['held'].sum())}")
             if not np.all(np.isfinite(p)) or np.abs(p).max() > 10 * self.p_limit:
                 raise CouplingDiverged(f"unphysical pressure {np.abs(p).max():.3e} Pa in the monolithic Newton "
                                        f"iterations", 0, "pressure")
@@ -147,6 +173,15 @@ class MonolithicLoop(IncrementLoop):
                 prev = None
                 continue
             if be <= self.tol and prev is not None and np.array_equal(prev[0], active) and np.array_equal(prev[1], wet):
+                # complementarity on the front: a held node must expel liquid into the crack; one that would
+                # need liquid from it (the air cannot supply any) is released to suction
+                need = ev["supply"] > self.tol * ev["f_scale"]
+                if need.any() and releases < 5:
+                    releases += 1
+                    front_held[np.nonzero(front_held)[0][need]] = False
+                    ev = self._evaluate(q, p, *args)
+                    prev = None
+                    continue
                 return q, p, it - 1, be
             if it > self.max_it:
                 break

@@ -67,7 +67,8 @@ def run(ctx) -> dict:
                 # increment, or the grains losing static equilibrium once tearing has begun and the stress
                 # is past its maximum (the quasi-static solution no longer exists)
                 big_cascade = exc.tears >= max(5, 0.1 * len(ms.channels.half_width))
-                lost = (exc.reason == "equilibrium" and loop.torn.any()
+                # (the monolithic Newton failing there is the same loss: no static equilibrium was found)
+                lost = ((exc.reason == "equilibrium" or monolithic) and loop.torn.any()
                         and hist.rows and hist.rows[-1]["stress"] < 0.8 * sigma_max)
                 if kind == "tensile" and sigma_max > 0 and (big_cascade or lost):
                     status = "fractured (unstable crack growth)"

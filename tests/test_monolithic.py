@@ -1,0 +1,166 @@
+"""Monolithic reference scheme: it solves both balances exactly, the partitioned scheme approaches it as the
+coupling tolerance and the DEM step shrink, and every mechanics x flow solver combination runs the same scene."""
+import h5py
+import numpy as np
+import pytest
+
+from adapters.coupling.loop import IncrementLoop
+from adapters.coupling.monolithic import MonolithicLoop, cluster_operator
+from adapters.flow import make_flow_solver
+from adapters.mechanics import make_reference
+from adapters.mechanics.reference import ReferenceMechanics
+from workflow.compare import metrics
+from workflow.config import load_case
+from workflow.run import run_case
+from workflow.solidification import solidify
+
+TINY = ["geometry.n_grains=40", "geometry.box=[3.42e-4,3.42e-4,3.42e-4]", "geometry.seed=4",
+        "mechanics.strain_increment=5e-4", "output.png=false", "output.fields_at_strains=[]"]
+
+
+@pytest.fixture(scope="module")
+def scene():
+    case = load_case("gs094", TINY + ["effects.failure=false", "coupling.rel_tol=1e-12"])
+    return case, solidify(case)
+
+
+def monolithic_run(case, ms, n=2, dt=0.5):
+    mech = make_reference(case, ms)
+    loop = MonolithicLoop(case, ms, mech)
+    return [loop.step(dt) for _ in range(n)], mech
+
+
+def test_monolithic_increment_satisfies_both_balances_independently(scene):
+    # feed the monolithic pressures to a fresh reference mechanics (force balance alone) and its widths to
+    # the scipy flow solver (mass balance alone): both must give back the monolithic answer
+    case, ms = scene
+    res, mech = monolithic_run(case, ms)
+    assert all(r.iterations < case["coupling"]["max_iterations"] for r in res)
+    other = make_reference(case, ms)
+    st1 = other.advance(res[0].p_mech, res[0].torn, 0.5)
+    st2 = other.advance(res[1].p_mech, res[1].torn, 0.5)
+    w_scale = np.abs(st2.width).max()
+    assert np.abs(st1.width - res[0].state.width).max() <= 1e-9 * w_scale
+    assert np.abs(st2.width - res[1].state.width).max() <= 1e-9 * w_scale
+    loop = IncrementLoop(case, ms, other, flow=None)
+    loop._init_flow(None)
+    loop.p_nodal = res[0].p_nodal
+    with make_flow_solver("scipy", ms.network, case["geometry"]["box"], "direct") as flow:
+        loop.flow = flow
+        pc, p = loop.flow_pressure(res[1].state.width, (res[1].state.width - res[0].state.width) / 0.5,
+                                   res[1].torn, 0.5)
+    scale = np.abs(res[1].p_nodal - case["material"]["p_a"]).max()
+    # 2e-5: the uniform part of the pressure of a nearly incompressible closed network is fixed only by the
+    # compressibility term, 1e-8 of |A||p|: both solves leave residuals ~1e-8 |b| (round-off of A p), which
+    # allows ~1e-5 of p there (measured 7e-6); the deviations from the uniform part agree to 1e-7
+    assert np.abs(p - res[1].p_nodal).max() <= 2e-5 * scale
+    diff = (p - res[1].p_nodal)[res[1].p_nodal != case["material"]["p_a"]]       # held nodes are exact
+    assert np.abs(diff - np.median(diff)).max() <= 1e-7 * scale
+    lab, m = loop.clusters(res[0].state.width, res[1].torn)
+    Q = cluster_operator(loop.P, lab, m, loop.area)
+    assert np.abs(np.where(lab >= 0, Q @ p - case["material"]["p_a"], 0) - res[1].p_mech).max() <= 2e-5 * scale
+    assert res[1].p_mech.min() < -1e4                # a real suction, not a trivial zero
+
+
+def test_partitioned_approaches_monolithic_as_the_coupling_tolerance_shrinks(scene):
+    # same mechanics (reference) and flow discretisation: only the coupling iterations differ
+    case, ms = scene
+    ref, ref_mech = monolithic_run(case, ms)
+    p_ref = ref[-1].p_mech
+    s_ref = ref[-1].state.stress(ref_mech.scene, ref_mech.scene.pulled_face)
+    errors = []
+    for tol in (1e3, 10.0, 1.0):
+        c = load_case("gs094", TINY + ["effects.failure=false", "coupling.rel_tol=1e-12", f"coupling.abs_tol={tol}"])
+        mech = make_reference(c, ms)
+        with make_flow_solver("scipy", ms.network, c["geometry"]["box"], "direct") as flow:
+            loop = IncrementLoop(c, ms, mech, flow)
+            res = [loop.step(0.5) for _ in range(2)]
+        s = res[-1].state.stress(mech.scene, mech.scene.pulled_face)
+        errors.append((np.abs(res[-1].p_mech - p_ref).max() / np.abs(p_ref).max(), abs(s - s_ref) / abs(s_ref)))
+    errors = np.array(errors)
+    assert np.all(np.diff(errors[:, 0]) < 0) and np.all(np.diff(errors[:, 1]) < 0)
+    # measured 1e-2, 8e-5, 2e-7 (pressure); at 1 Pa RMS on suctions of ~10 kPa: within 1e-6 both
+    assert errors[-1, 0] < 1e-6 and errors[-1, 1] < 1e-6
+
+
+@pytest.mark.yade
+@pytest.mark.freefem
+def test_yade_freefem_partitioned_approaches_monolithic_as_the_dem_step_shrinks(tmp_results):
+    # the DEM's dynamic error falls with the steps per increment; what remains is the geometric
+    # nonlinearity of YADE's contact kinematics, which the linearised reference does not have:
+    # measured -1.6 x strain on the dry gs094 curve, so the final tolerance is 2 x strain = 0.4% here
+    base = TINY + ["effects.failure=false", "mechanics.max_strain=2e-3", "coupling.abs_tol=1"]
+    s_mono = run_case(load_case("gs094", base + ["coupling.scheme=monolithic", "output.directory=mono"]))
+    assert s_mono["solvers_started"] == ["mechanics:reference"]
+    with h5py.File(tmp_results / "mono" / "gs094" / "history.h5") as f:
+        ref = f["stress"][:]
+    err = []
+    for steps in (250, 1000, 4000):
+        run_case(load_case("gs094", base + [f"mechanics.steps_per_increment={steps}", f"output.directory=s{steps}"]))
+        with h5py.File(tmp_results / f"s{steps}" / "gs094" / "history.h5") as f:
+            err.append(np.abs(f["stress"][:] - ref).max() / np.abs(ref).max())
+    assert err[2] < err[0]
+    assert err[2] <= 2 * 2e-3
+
+
+COMBOS = [("yade", "freefem", "partitioned"), ("yade", "scipy", "partitioned"), ("reference", "freefem", "partitioned"),
+          ("reference", "scipy", "partitioned"), ("reference", "scipy", "monolithic")]
+
+
+@pytest.mark.yade
+@pytest.mark.freefem
+def test_every_solver_combination_runs_the_same_scene(tmp_results):
+    stress, started = {}, {}
+    for mech, flow, scheme in COMBOS:
+        tag = f"{mech}_{flow}_{scheme}"
+        s = run_case(load_case("gs094", TINY + [
+            "mechanics.max_strain=1e-3", "mechanics.steps_per_increment=4000", "coupling.abs_tol=1",
+            f"mechanics.solver={mech}", f"flow.solver={flow}", f"coupling.scheme={scheme}", f"output.directory={tag}"]))
+        assert s["status"] == "ok" and s["increments"] == 2
+        stress[tag], started[tag] = s["stress_xx_Pa"], s["solvers_started"]
+    assert started["yade_freefem_partitioned"] == ["mechanics:yade", "flow:freefem"]
+    assert started["reference_scipy_partitioned"] == ["mechanics:reference", "flow:scipy"]
+    assert started["reference_scipy_monolithic"] == ["mechanics:reference"]     # neither YADE nor FreeFEM
+    ref = stress["reference_scipy_monolithic"]
+    for tag, s in stress.items():
+        # same flow discretisation in FreeFEM and scipy (1e-8); YADE within its geometric floor (2 x strain)
+        tol = 1e-5 if tag.startswith("reference") else 2 * 1e-3
+        assert s == pytest.approx(ref, rel=tol), tag
+
+
+def test_monolithic_tensile_run_tears_and_ends_with_every_increment_converged(tmp_results):
+    case = load_case("gs094", TINY + ["coupling.scheme=monolithic", "mechanics.strain_increment=2e-3",
+                                      "mechanics.max_strain=0.04"])
+    s = run_case(case)
+    assert s["status"] == "ok" and s["solvers_started"] == ["mechanics:reference"]
+    assert s["n_torn_channels"] > 0 and s["crack_initiation_strain"] is not None
+    assert s["end"].startswith("fractured") or s["end"] == "max_strain"
+    # the mechanism regularisation stays a small force (stated: below 1e-3 of the largest force)
+    assert s["regularisation_force_ratio_max"] < 1e-3
+    with h5py.File(tmp_results / "results" / "gs094" / "history.h5") as f:
+        assert np.all(f["iterations"][:] < case["coupling"]["newton_max_iterations"])
+        p_mean, n_torn = f["p_mean"][:], f["n_torn"][:]
+    assert np.all(np.diff(p_mean[n_torn == 0]) < 0)           # suction grows until the first tear
+
+
+def test_compare_metrics_from_two_histories():
+    strain = np.array([1e-3, 2e-3, 3e-3])
+    t_a = np.array([[0, 0, 0, 0], [0, 1, 0, 0], [1, 1, 0, 0]], bool)
+    t_b = np.array([[0, 0, 0, 0], [0, 0, 0, 0], [0, 1, 1, 0]], bool)
+    ha = {"strain": strain, "stress": np.array([1.0, 2.0, 2.5]), "p_mean": np.array([-1.0, -2.0, -2.2]),
+          "n_torn": t_a.sum(1), "torn_channels": t_a}
+    hb = {"strain": strain, "stress": np.array([1.1, 2.1, 2.6]), "p_mean": np.array([-1.1, -2.0, -2.0]),
+          "n_torn": t_b.sum(1), "torn_channels": t_b}
+    sa = {"sigma_max_Pa": 2.5, "crack_initiation_strain": 2e-3}
+    sb = {"sigma_max_Pa": 2.6, "crack_initiation_strain": 3e-3}
+    m = metrics(ha, hb, sa, sb)
+    assert m["rel_diff_sigma_max"] == pytest.approx(0.1 / 2.6)
+    assert m["rel_diff_crack_initiation_strain"] == pytest.approx(1 / 3)
+    assert m["torn_set_jaccard"] == pytest.approx(1 / 3)
+    assert m["max_rel_diff_pressure"] == pytest.approx(0.1 / 1.1)      # before the first tear (strain 2e-3)
+    assert m["goal_met"] is False
+
+
+def test_monolithic_reference_mechanics_is_the_case_mechanics(scene):
+    case, ms = scene
+    assert isinstance(make_reference(case, ms), ReferenceMechanics)

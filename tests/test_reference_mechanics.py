@@ -1,0 +1,149 @@
+"""Reference mechanics (quasi-static lumped model, no YADE): against exact answers and an independent
+minimisation of the model's energy written out channel by channel."""
+import numpy as np
+import pytest
+
+from adapters.mechanics import build_scene, make_reference
+from adapters.mechanics.reference import ReferenceMechanics
+from workflow.config import build_case, load_case
+from workflow.run import run_case
+from workflow.solidification import solidify
+
+from .test_mechanics import E, KS, M, MAT, two_grains
+
+TINY = ["geometry.n_grains=20", "geometry.box=[2.7e-4,2.7e-4,2.7e-4]", "geometry.seed=3"]
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    case = load_case("gs094", TINY)
+    ms = solidify(case)
+    return case, ms, build_scene(case, ms)
+
+
+def independent_energy(scene, mat, h_min, q, q_start, p_rel, shift, eps, kdiag):
+    """The lumped model's potential energy, written per channel with explicit vectors (no matrices)."""
+    Q = q.reshape(-1, 6)
+    x_start = scene.pos + q_start.reshape(-1, 6)[:, :3]
+    total = 0.0
+    for c, (a, b) in enumerate(scene.pairs):
+        d_vec = scene.pos[b] - scene.pos[a]
+        d = np.linalg.norm(d_vec)
+        e = d_vec / d
+        du = Q[b, :3] - Q[a, :3]
+        kn = mat["E"] * scene.area[c] / d
+        ks = mat["E_c"] * scene.area[c] / (2 * max(scene.h0[c], h_min))
+        gap = du @ e + 2 * scene.h0[c] + shift[c]
+        total += 0.5 * kn * min(gap, 0.0) ** 2
+        # relative displacement of the midpoint m of the centre line: u_b + th_b x (m - x_b) - u_a - th_a x (m - x_a)
+        rel = du + np.cross(Q[b, 3:], -0.5 * d * e) - np.cross(Q[a, 3:], 0.5 * d * e)
+        s = rel - (rel @ e) * e
+        total += 0.5 * ks * s @ s
+        # work of the pressure force at the facet centroid (moment about the start positions)
+        f_a = -p_rel[c] * scene.area[c] * scene.normal[c]
+        arm_a = scene.centroid[c] - x_start[a]
+        arm_b = scene.centroid[c] - x_start[b]
+        total -= f_a @ Q[a, :3] + np.cross(arm_a, f_a) @ Q[a, 3:] - f_a @ Q[b, :3] - np.cross(arm_b, f_a) @ Q[b, 3:]
+    return total + 0.5 * eps * float((kdiag * (q - q_start) ** 2).sum())
+
+
+def test_equilibrium_is_the_minimum_of_the_independently_written_energy(tiny):
+    # random suction/over-pressure closes some channels (contacts) and opens others; the sparse
+    # active-set Newton must land on the minimiser of the energy written out channel by channel
+    case, ms, scene = tiny
+    h_min = case["mechanics"]["h_min_fraction"] * ms.channels.half_width.mean()
+    mech = ReferenceMechanics(scene, case["material"], h_min, regularisation=1e-6, viscoplastic=False)
+    rng = np.random.default_rng(0)
+    p_rel = rng.uniform(-2e6, 0.5e6, len(scene.pairs))
+    st = mech.advance(p_rel, np.zeros(len(p_rel), bool), 0.5)
+    assert (st.overlap > 0).sum() >= 3                    # contacts are part of the answer
+    q_ref = mech.q.copy()
+    free = mech.free
+    q_fix = mech.prescribed(0.5)
+    zero = np.zeros_like(q_ref)
+
+    def fun(z):
+        q = q_fix.copy()
+        q[free] = z
+        return independent_energy(scene, case["material"], h_min, q, zero, p_rel, np.zeros(len(p_rel)), 1e-6, mech.Kdiag)
+
+    # stationary: the central-difference gradient of the independent energy vanishes at q_ref (the energy
+    # is C1 and piecewise quadratic: exact up to k_n x step at a contact; limit 1e-6 of the largest force)
+    z0 = q_ref[free]
+    rot = (np.nonzero(free)[0] % 6) >= 3
+    step = np.where(rot, 1e-7 * np.abs(z0[rot]).max(), 1e-7 * np.abs(z0[~rot]).max())     # [rad], [m]
+    grad = np.array([(fun(z0 + hi * ei) - fun(z0 - hi * ei)) / (2 * hi) for hi, ei in zip(step, np.eye(len(z0)))])
+    grad[rot] /= np.mean(mech.d)                    # torques as forces at the mean nuclei distance
+    scale = np.abs(z0).max()
+    forces = np.abs(st.grain_force).max() + np.abs(st.normal_force).max()
+    assert np.abs(grad).max() <= 1e-6 * forces
+    # and a minimum (the energy is convex): every random perturbation raises it
+    e0 = fun(z0)
+    for _ in range(20):
+        assert fun(z0 + 1e-3 * scale * rng.standard_normal(len(z0))) > e0
+
+
+def test_two_grains_pulled_together_overlap_p_A_over_kn_exactly():
+    # the regularisation drag eps k (2 h0) is the only error: eps = 1e-12 makes it 2e-10 of p A
+    sc = two_grains()
+    mech = ReferenceMechanics(sc, MAT, 1e-7, regularisation=1e-12, viscoplastic=False)
+    p = -1e6
+    st = mech.advance(np.array([p]), np.array([False]), 0.05)
+    assert st.overlap[0] == pytest.approx(-p * 1e-8 / (E * 1e-8 / 1e-4), rel=1e-9)
+    assert st.width[0] == 0.0 and st.normal_force[0] == pytest.approx(-p * 1e-8, rel=1e-9)
+
+
+def test_contact_creeps_at_ludwik_rate():
+    # as for YADE (tests/test_mechanics.py), here without dynamics: 5% for the discrete relaxation
+    sc = two_grains(h0=0.0)
+    mech = ReferenceMechanics(sc, MAT, 1e-7, viscoplastic=True)
+    p, dt, xs = -5e6, 0.5, []
+    for _ in range(5):
+        st = mech.advance(np.array([p]), np.array([False]), dt)
+        xs.append(st.positions[1, 0])
+    v = -np.diff(xs).mean() / dt
+    assert v == pytest.approx(1e-4 * (-p / KS) ** (1 / M), rel=0.05)
+
+
+def test_a_grain_left_without_support_stays_put_and_the_drag_vanishes_with_eps(tiny):
+    # tear every channel of one grain: its only resistance is the regularisation; under the unchanged
+    # suction elsewhere the solution exists, the drag force is a fraction ~eps and q converges as eps -> 0
+    case, ms, scene = tiny
+    h_min = case["mechanics"]["h_min_fraction"] * ms.channels.half_width.mean()
+    g = int(np.argmax(np.bincount(scene.pairs.ravel())))
+    torn = (scene.pairs == g).any(axis=1)
+    p_rel = np.where(torn, 0.0, -3e5)
+    ratios, qs = [], []
+    for eps in (1e-4, 1e-6, 1e-8):
+        mech = ReferenceMechanics(scene, case["material"], h_min, regularisation=eps, viscoplastic=False)
+        mech.advance(p_rel, torn, 0.5)
+        ratios.append(mech.last_regularisation)
+        qs.append(mech.q.copy())
+        assert np.all(np.isfinite(mech.q))
+    # the drag is proportional to eps (measured: 3e-2, 3e-4, 3e-6 of the largest force)
+    assert ratios[1] == pytest.approx(1e-2 * ratios[0], rel=0.1) and ratios[2] == pytest.approx(1e-2 * ratios[1], rel=0.1)
+    assert ratios[2] < 1e-5
+    g_dofs = slice(6 * g, 6 * g + 6)
+    assert np.abs(qs[2][g_dofs]).max() <= 1e-9 * np.abs(qs[2]).max()       # the loose grain stays put
+    # the supported part converges as eps -> 0
+    assert np.abs(qs[1] - qs[2]).max() < 0.1 * np.abs(qs[0] - qs[1]).max() + 1e-15
+
+
+def test_suction_scene_gives_minus_p_and_starts_no_solver_process(tmp_results):
+    s = run_case(load_case("suction", ["output.png=false", "mechanics.solver=reference"]))
+    assert s["status"] == "ok" and s["solvers_started"] == ["mechanics:reference"]
+    assert s["stress_xx_Pa"] == pytest.approx(-s["imposed_pressure_Pa"], rel=0.02)
+
+
+def test_reference_mechanics_refuses_the_bonded_model():
+    from workflow.config import CaseError
+    with pytest.raises(CaseError, match="grain_model = 'bonded'.*lumped"):
+        build_case({"mechanics": {"solver": "reference", "grain_model": "bonded"}})
+    with pytest.raises(CaseError, match="monolithic"):
+        build_case({"coupling": {"scheme": "monolithic"}, "mechanics": {"grain_model": "bonded"}})
+
+
+def test_make_reference_reads_the_case(tiny):
+    case, ms, _ = tiny
+    mech = make_reference(case, ms)
+    assert mech.eps == case["mechanics"]["regularisation"] and mech.name == "reference"

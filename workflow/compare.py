@@ -1,0 +1,149 @@
+"""``make compare CASE=gs094``: the case run partitioned (its own solvers) and monolithic, side by side.
+
+Writes results/<case>/compare/: partitioned/ and monolithic/ (each a full result folder),
+compare_stress_strain.png, compare_pressure_strain.png and compare.json with
+- rel_diff_sigma_max = |sigma_max,part - sigma_max,mono| / sigma_max,mono (the same for the
+  crack-initiation strain, the strain of the first increment with a torn channel);
+- torn_set_jaccard = |T_part & T_mono| / |T_part | T_mono| of the torn channels at the end of each run,
+  and at the last strain both runs reached (torn_set_jaccard_common_strain);
+- max_rel_diff_pressure = max over the strains before the first tear of |p_mean,part - p_mean,mono| /
+  max |p_mean,mono| (the partitioned curve interpolated on the monolithic strains), and the same for
+  the stress (max_rel_diff_stress_before_tear);
+- the wall time of each run; goal_met: both relative differences within 5%.
+The monolithic run is the reference: same scene, coupling.scheme = "monolithic".
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .config import CaseError, load_case
+from .output import finish_plot, write_json
+
+GOAL = 0.05
+
+
+def _history(folder: Path) -> dict:
+    import h5py
+    with h5py.File(folder / "history.h5") as f:
+        return {k: f[k][:] for k in f}
+
+
+def _rel(a, b):
+    if a is None or b is None or not np.isfinite(a) or not np.isfinite(b) or b == 0:
+        return None
+    return float(abs(a - b) / abs(b))
+
+
+def _jaccard(a: np.ndarray, b: np.ndarray) -> float | None:
+    union = (a | b).sum()
+    return float((a & b).sum() / union) if union else None
+
+
+def metrics(hp: dict, hm: dict, sp: dict, sm: dict) -> dict:
+    """The comparison figures from two histories (partitioned ``hp``, monolithic ``hm``) and summaries."""
+    out = {
+        "sigma_max_partitioned_Pa": sp.get("sigma_max_Pa"), "sigma_max_monolithic_Pa": sm.get("sigma_max_Pa"),
+        "crack_initiation_strain_partitioned": sp.get("crack_initiation_strain"),
+        "crack_initiation_strain_monolithic": sm.get("crack_initiation_strain"),
+        "end_partitioned": sp.get("end"), "end_monolithic": sm.get("end"),
+        "final_strain_partitioned": sp.get("final_strain"), "final_strain_monolithic": sm.get("final_strain"),
+        "wall_s_partitioned": sp.get("wall_s"), "wall_s_monolithic": sm.get("wall_s"),
+        "solvers_partitioned": sp.get("solvers_started"), "solvers_monolithic": sm.get("solvers_started"),
+        "regularisation_force_ratio_max_monolithic": sm.get("regularisation_force_ratio_max"),
+    }
+    out["rel_diff_sigma_max"] = _rel(sp.get("sigma_max_Pa"), sm.get("sigma_max_Pa"))
+    out["rel_diff_crack_initiation_strain"] = _rel(sp.get("crack_initiation_strain"), sm.get("crack_initiation_strain"))
+    tp, tm = hp.get("torn_channels"), hm.get("torn_channels")
+    if tp is not None and tm is not None and len(tp) and len(tm):
+        out["torn_set_jaccard"] = _jaccard(tp[-1].astype(bool), tm[-1].astype(bool))
+        common = min(hp["strain"][-1], hm["strain"][-1])
+        ip = int(np.searchsorted(hp["strain"], common + 1e-12) - 1)
+        im = int(np.searchsorted(hm["strain"], common + 1e-12) - 1)
+        out["common_strain"] = float(common)
+        out["torn_set_jaccard_common_strain"] = _jaccard(tp[ip].astype(bool), tm[im].astype(bool))
+    else:
+        out["torn_set_jaccard"] = out["torn_set_jaccard_common_strain"] = None
+    # curves before the first tear of either run, partitioned interpolated on the monolithic strains
+    first = min([h["strain"][np.argmax(h["n_torn"] > 0)] if (h["n_torn"] > 0).any() else h["strain"][-1]
+                 for h in (hp, hm)])
+    sel = hm["strain"] < first - 1e-12
+    if not sel.any():
+        sel = hm["strain"] <= first + 1e-12
+    eps = hm["strain"][sel]
+    for key, name in (("p_mean", "max_rel_diff_pressure"), ("stress", "max_rel_diff_stress_before_tear")):
+        if key not in hp or key not in hm or not np.all(np.isfinite(hm[key][sel])):
+            out[name] = None
+            continue
+        ref = hm[key][sel]
+        part = np.interp(eps, hp["strain"], hp[key])
+        out[name] = float(np.abs(part - ref).max() / max(np.abs(ref).max(), 1e-300))
+    out["compared_before_strain"] = float(first)
+    ok = [out["rel_diff_sigma_max"], out["rel_diff_crack_initiation_strain"]]
+    out["goal"] = f"rel_diff_sigma_max and rel_diff_crack_initiation_strain <= {GOAL:g}"
+    out["goal_met"] = bool(all(v is not None and v <= GOAL for v in ok))
+    return out
+
+
+def plots(out: Path, hp: dict, hm: dict, name: str, labels=("partitioned", "monolithic")) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    for key, fname, ylabel, title in (("stress", "compare_stress_strain.png", "stress [MPa]", "Stress-strain"),
+                                      ("p_mean", "compare_pressure_strain.png", "mean liquid pressure [MPa]",
+                                       "Mean liquid pressure")):
+        fig, ax = plt.subplots(figsize=(6, 4.2))
+        for h, lab, style in ((hp, labels[0], "-o"), (hm, labels[1], "--s")):
+            ax.plot(np.r_[0, h["strain"]], np.r_[0, h[key] / 1e6], style, ms=3, label=lab)
+            torn = h["n_torn"] > 0
+            if torn.any():
+                ax.axvline(h["strain"][np.argmax(torn)], ls=":", color=ax.lines[-1].get_color(),
+                           label=f"first tear ({lab})")
+        finish_plot(fig, ax, out / fname, "strain [-]", ylabel, f"{title}: {labels[0]} against {labels[1]} ({name})")
+
+
+def run_pair(name: str, overrides: list[str]) -> dict:
+    from .run import run_case
+    base = load_case(name, overrides)
+    if base["scene"]["kind"] != "tensile" or not base["effects"]["flow"]:
+        raise CaseError(f"scene.kind = {base['scene']['kind']!r}: make compare needs a coupled tensile case "
+                        f"(effects.flow and effects.deformation)")
+    root = Path(base["output"]["directory"]) / name / "compare"
+    summaries = {}
+    for label, extra in (("partitioned", []), ("monolithic", ["coupling.scheme=monolithic"])):
+        case = load_case(name, [*overrides, *extra, f"output.directory={root}"])
+        if label == "partitioned" and case["coupling"]["scheme"] == "monolithic":
+            raise CaseError("coupling.scheme = 'monolithic': make compare runs the case partitioned against the "
+                            "monolithic reference; leave the scheme partitioned")
+        case.name = label
+        try:
+            summaries[label] = run_case(case)
+        except Exception as exc:            # the folder and its summary.json say what happened
+            summaries[label] = {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
+    hist = {k: _history(root / k) if (root / k / "history.h5").is_file() else None for k in summaries}
+    if hist["partitioned"] is None or hist["monolithic"] is None:
+        res = {"status": "failed", "errors": {k: s.get("error") for k, s in summaries.items()}}
+    else:
+        res = metrics(hist["partitioned"], hist["monolithic"], summaries["partitioned"], summaries["monolithic"])
+        res["status"] = "ok" if all(s.get("status") == "ok" for s in summaries.values()) else "failed"
+        res["errors"] = {k: s.get("error") for k, s in summaries.items() if s.get("error")}
+        plots(root, hist["partitioned"], hist["monolithic"], name)
+    res["case"] = name
+    write_json(root / "compare.json", res)
+    return res
+
+
+def main(name: str, overrides: list[str]) -> int:
+    try:
+        res = run_pair(name, overrides)
+    except CaseError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for k, v in res.items():
+        if isinstance(v, float):
+            print(f"  {k:42s} {v:.6g}")
+        elif not isinstance(v, (dict, list)):
+            print(f"  {k:42s} {v}")
+    return 0 if res.get("status") == "ok" else 1
