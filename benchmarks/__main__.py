@@ -120,11 +120,17 @@ def bench_coupling(strain=0.005):
 def bench_accuracy(strain=0.005):
     """What accuracy costs in time: gs094 to a strain of 0.005 with finer DEM steps and tighter coupling
     tolerances (the absolute measure, RMS change of the cluster pressures, is the active one); the error
-    is the stress difference from the finest setting of each sweep that ran."""
+    is the stress difference from the finest setting of each sweep that ran, and from the monolithic
+    reference (which has no DEM dynamics, no coupling error and no geometric nonlinearity)."""
     from workflow.config import load_case
     from workflow.run import run_case
     base = [f"mechanics.max_strain={strain}", "output.png=false", "output.fields_at_strains=[]"]
-    rows = []
+    # the monolithic reference (static lumped model + network flow, one Newton system): its time, and
+    # every partitioned setting's stress difference from it
+    mono = run_case(load_case("gs094", base + ["coupling.scheme=monolithic", f"output.directory=\"{OUT / 'runs' / 'mono'}\""]))
+    rows = [{"setting": "coupling.scheme", "value": "monolithic", "wall_s": mono["wall_s"],
+             "stress_at_end_Pa": mono["stress_xx_Pa"], "iterations_mean": mono["coupling_iterations_mean"]}]
+    print(json.dumps(rows[-1]), flush=True)
     for key, values in (("mechanics.steps_per_increment", (250, 500, 1000, 2000, 4000)),
                         ("coupling.abs_tol", (1e4, 1e3, 1e2, 1e1, 1.0))):
         runs = []
@@ -143,6 +149,7 @@ def bench_accuracy(strain=0.005):
                 row["result"] = s["failed"]
             else:
                 row.update({"stress_at_end_Pa": s["stress_xx_Pa"], "rel_error_vs_finest": abs(s["stress_xx_Pa"] - ref) / abs(ref),
+                            "rel_error_vs_monolithic": abs(s["stress_xx_Pa"] - mono["stress_xx_Pa"]) / abs(mono["stress_xx_Pa"]),
                             "iterations_mean": s["coupling_iterations_mean"]})
             rows.append(row)
             print(json.dumps(rows[-1]), flush=True)

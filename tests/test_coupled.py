@@ -9,7 +9,7 @@ from workflow.run import run_case
 pytestmark = [pytest.mark.yade, pytest.mark.freefem]
 
 TINY = ["geometry.n_grains=40", "geometry.box=[3.42e-4,3.42e-4,3.42e-4]", "geometry.seed=4",
-        "mechanics.strain_increment=2e-3", "mechanics.max_strain=0.04", "output.png=false",
+        "mechanics.strain_increment=1e-3", "mechanics.max_strain=0.04", "output.png=false",
         "output.fields_at_strains=[]"]
 
 

@@ -10,9 +10,11 @@ freedom) and p (nodal liquid pressure, free nodes). Residuals:
   flow       R_f(q, p) = K(h) p + m(h) (p - p_old) + s(w) - q_in                          [m3/s]
              k_t = 2 h_t^3 / (3 mu), m_i = sum_t (2 h_t / (K_l dt)) A_t / 3,
              s_i = sum_t (w_c - w_c,start) / dt A_t / 3,  h_t = w_c / 2,  w = max(0, 2 h0 + B_w q)
-Newton matrix (exact but for the jumps of the active sets):
-  [ K_m(active)                 -L Q        ] [dq]   = -[R_m]
-  [ (dR_f/dw) B_w               K + diag(m) ] [dp]      [R_f]
+Newton matrix (exact but for the jumps of the active sets), with the cluster pressures x = MP p as
+extra unknowns so that it stays sparse (Q = E MP, E: cluster of each channel):
+  [ K_m(active)         0            -L E ] [dq]     [R_m]
+  [ (dR_f/dw) B_w       K + diag(m)   0   ] [dp] = - [R_f]
+  [ 0                   -MP           I   ] [dx]     [ 0 ]
   dR_f/dw_c over the wet triangles t of c: (h_t^2 / mu) (G_t p_t)_i + (1/(K_l dt)) (A_t/3)(p_i - p_old,i) + A_t / (3 dt)
 Active sets, re-evaluated every Newton iteration: compressed contacts (gap < 0), wet triangles
 (h > h_closed, not torn), nodes held at p_a (no wet triangle, or a cluster with nothing fixing its
@@ -41,17 +43,24 @@ from ..flow.scipy_solver import ScipyFlow
 from .loop import CouplingDiverged, IncrementLoop, IncrementResult, crack_front
 
 
-def cluster_operator(P: sp.csr_matrix, lab: np.ndarray, m: int, area: np.ndarray) -> sp.csr_matrix:
-    """Q (C x n_nodes): Q p = area-weighted mean over the cluster of each channel of the channel means
-    P p; rows of channels outside every cluster (lab = -1) are empty."""
+def cluster_parts(P: sp.csr_matrix, lab: np.ndarray, m: int, area: np.ndarray):
+    """MP (m x n_nodes): MP p = area-weighted mean over each cluster of the channel means P p, and
+    E (C x m): the cluster of each channel (rows of channels outside every cluster, lab = -1, empty)."""
     C = len(lab)
     sel = np.nonzero(lab >= 0)[0]
-    if m == 0:
-        return sp.csr_matrix((C, P.shape[1]))
     den = np.bincount(lab[sel], weights=area[sel], minlength=m)
     M = sp.csr_matrix((area[sel] / den[lab[sel]], (lab[sel], sel)), shape=(m, C))   # cluster means
     E = sp.csr_matrix((np.ones(len(sel)), (sel, lab[sel])), shape=(C, m))           # back to channels
-    return (E @ (M @ P)).tocsr()
+    return (M @ P).tocsr(), E
+
+
+def cluster_operator(P: sp.csr_matrix, lab: np.ndarray, m: int, area: np.ndarray) -> sp.csr_matrix:
+    """Q = E MP (C x n_nodes): the cluster pressure seen by each channel (dense per cluster: for
+    products only; the Newton matrix keeps the cluster pressures as unknowns instead)."""
+    if m == 0:
+        return sp.csr_matrix((len(lab), P.shape[1]))
+    MP, E = cluster_parts(P, lab, m, area)
+    return (E @ MP).tocsr()
 
 
 class MonolithicLoop(IncrementLoop):
@@ -143,6 +152,11 @@ class MonolithicLoop(IncrementLoop):
         Returns q, p, iterations and the backward error reached."""
         mech = self.mech
         Q = cluster_operator(self.P, lab, m, self.area)
+        if m:
+            MP, E = cluster_parts(self.P, lab, m, self.area)
+            LE = -(L @ E).tocsr()
+        else:
+            MP, LE = sp.csr_matrix((0, self.ms.network.n_nodes)), sp.csr_matrix((L.shape[0], 0))
         in_cluster = lab >= 0
         fq = ~mech.fixed
         q = q.copy()
@@ -190,10 +204,13 @@ class MonolithicLoop(IncrementLoop):
             prob, A, held = ev["prob"], ev["A"], ev["held"]
             fp = ~held
             Km = mech.stiffness(torn, active)
-            Jmp = -(L @ Q)
             Jfq = self._flow_jacobian(prob, p, ev["w"], dt) @ sp.diags((ev["w_raw"] > 0).astype(float)) @ mech.Bw
-            J = sp.bmat([[Km[fq][:, fq], Jmp[fq][:, fp]], [Jfq[fp][:, fq], A[fp][:, fp]]], format="csr")
-            r = np.concatenate([ev["R_m"] / wdof, ev["R_f"]])
+            # cluster pressures x = MP p as extra unknowns keep the matrix sparse (L Q would couple every
+            # grain to every node of its cluster); their rows x - MP p = 0 hold exactly at every iterate
+            J = sp.bmat([[Km[fq][:, fq], None, LE[fq]],
+                         [Jfq[fp][:, fq], A[fp][:, fp], None],
+                         [None, -MP[:, fp], sp.identity(m, format="csr")]], format="csr")
+            r = np.concatenate([ev["R_m"] / wdof, ev["R_f"], np.zeros(m)])
             rs = 1.0 / np.maximum(abs(J).max(axis=1).toarray().ravel(), 1e-300)
             Jr = sp.diags(rs) @ J
             cs = 1.0 / np.maximum(abs(Jr).max(axis=0).toarray().ravel(), 1e-300)
@@ -206,7 +223,7 @@ class MonolithicLoop(IncrementLoop):
             dq = np.zeros_like(q)
             dq[fq] = dz[:int(fq.sum())]
             dp = np.zeros_like(p)
-            dp[fp] = dz[int(fq.sum()):]
+            dp[fp] = dz[int(fq.sum()):int(fq.sum()) + int(fp.sum())]
             # Armijo backtracking on phi = |R_m / m_scale|^2 + |R_f / f_scale|^2 (scales of this iterate)
             ms_, fs_ = ev["m_scale"], ev["f_scale"]
 
