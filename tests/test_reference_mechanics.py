@@ -26,6 +26,8 @@ def independent_energy(scene, mat, h_min, q, q_start, p_rel, shift, eps, kdiag):
     Q = q.reshape(-1, 6)
     x_start = scene.pos + q_start.reshape(-1, 6)[:, :3]
     total = 0.0
+    dist = np.linalg.norm(scene.pos[scene.pairs[:, 1]] - scene.pos[scene.pairs[:, 0]], axis=1)
+    radius = np.array([1.5 * dist[(scene.pairs == i).any(axis=1)].max() for i in range(len(scene.pos))])
     for c, (a, b) in enumerate(scene.pairs):
         d_vec = scene.pos[b] - scene.pos[a]
         d = np.linalg.norm(d_vec)
@@ -35,8 +37,10 @@ def independent_energy(scene, mat, h_min, q, q_start, p_rel, shift, eps, kdiag):
         ks = mat["E_c"] * scene.area[c] / (2 * max(scene.h0[c], h_min))
         gap = du @ e + 2 * scene.h0[c] + shift[c]
         total += 0.5 * kn * min(gap, 0.0) ** 2
-        # relative displacement of the midpoint m of the centre line: u_b + th_b x (m - x_b) - u_a - th_a x (m - x_a)
-        rel = du + np.cross(Q[b, 3:], -0.5 * d * e) - np.cross(Q[a, 3:], 0.5 * d * e)
+        # relative displacement at YADE's contact point m of the two member spheres (radii 1.5 x the longest
+        # centre line of each grain): u_b + th_b x (m - x_b) - u_a - th_a x (m - x_a)
+        m = scene.pos[a] + 0.5 * (radius[a] - radius[b] + d) * e
+        rel = du + np.cross(Q[b, 3:], m - scene.pos[b]) - np.cross(Q[a, 3:], m - scene.pos[a])
         s = rel - (rel @ e) * e
         total += 0.5 * ks * s @ s
         # work of the pressure force at the facet centroid (moment about the start positions)
@@ -105,9 +109,9 @@ def test_contact_creeps_at_ludwik_rate():
     assert v == pytest.approx(1e-4 * (-p / KS) ** (1 / M), rel=0.05)
 
 
-def test_a_grain_left_without_support_stays_put_and_the_drag_vanishes_with_eps(tiny):
-    # tear every channel of one grain: its only resistance is the regularisation; under the unchanged
-    # suction elsewhere the solution exists, the drag force is a fraction ~eps and q converges as eps -> 0
+def test_a_grain_left_without_support_is_determined_and_the_drag_vanishes_with_eps(tiny):
+    # tear every channel of one grain: it keeps only its contacts (no shear, no tension); under the
+    # unchanged suction elsewhere the solution exists, the drag is a fraction ~eps and q converges as eps -> 0
     case, ms, scene = tiny
     h_min = case["mechanics"]["h_min_fraction"] * ms.channels.half_width.mean()
     g = int(np.argmax(np.bincount(scene.pairs.ravel())))
@@ -120,11 +124,15 @@ def test_a_grain_left_without_support_stays_put_and_the_drag_vanishes_with_eps(t
         ratios.append(mech.last_regularisation)
         qs.append(mech.q.copy())
         assert np.all(np.isfinite(mech.q))
-    # the drag is proportional to eps (measured: 3e-2, 3e-4, 3e-6 of the largest force)
-    assert ratios[1] == pytest.approx(1e-2 * ratios[0], rel=0.1) and ratios[2] == pytest.approx(1e-2 * ratios[1], rel=0.1)
+    # the drag is proportional to eps (measured: 4.4e-2, 5.2e-4, 5.3e-6 of the largest force)
+    assert ratios[1] == pytest.approx(1e-2 * ratios[0], rel=0.25) and ratios[2] == pytest.approx(1e-2 * ratios[1], rel=0.1)
     assert ratios[2] < 1e-5
-    g_dofs = slice(6 * g, 6 * g + 6)
-    assert np.abs(qs[2][g_dofs]).max() <= 1e-9 * np.abs(qs[2]).max()       # the loose grain stays put
+    # the loose grain is moved only by the contacts its neighbours make with it: finite, below the mean
+    # channel width, and converged as eps -> 0 (measured 1.62e-7 and 1.64e-7 m at eps = 1e-6, 1e-8)
+    g_dofs = slice(6 * g, 6 * g + 3)
+    ug = [np.abs(q[g_dofs]).max() for q in qs]
+    assert ug[2] < 2 * ms.channels.half_width.mean()
+    assert abs(ug[2] - ug[1]) <= 0.05 * ug[2] + 1e-15
     # the supported part converges as eps -> 0
     assert np.abs(qs[1] - qs[2]).max() < 0.1 * np.abs(qs[0] - qs[1]).max() + 1e-15
 

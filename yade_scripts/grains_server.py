@@ -10,7 +10,8 @@ Discrete model (docs/deformation.md gives the equations in full):
   * normal member (JCFpm, non-cohesive): F_n = k_n max(0, delta - 2 h0 - delta_vp), k_n = E A / d,
     delta = closure of the nuclei distance; no tension, hard contact once the gap 2 h0 has closed;
   * shear member (CohFrict with k_n = 0): F_s = k_s u_s, k_s = E_c A / (2 max(h0, h_min)), zero once torn;
-    u_s is the relative tangential displacement at the centre-line midpoint (equal sphere radii);
+    u_s is the relative tangential displacement at YADE's contact point x_a + (R_a - R_b + d)/2 e of the
+    member spheres, radius R = 1.5 x the grain's longest centre line;
   * liquid pressure: F = -(p - p_a) A n on a and +(p - p_a) A n on b (n from a to b), with its moment
     about each nucleus from the facet centroid;
   * Ludwik relaxation of a compressed contact over an increment dt (n = 0):
@@ -77,9 +78,10 @@ class Scene:
         np.maximum.at(reach, self.pairs[:, 1], d)
         np.maximum.at(reach, self.bonds[:, 0], db)
         np.maximum.at(reach, self.bonds[:, 1], db)
-        # one radius for all: members overlap generously (the geometry always exists), and with equal
-        # radii YADE's contact point, where the shear force acts, is the centre-line midpoint
-        R = np.full(N, 1.5 * max(float(reach.max()), 1e-12))
+        # members overlap generously (the geometry always exists); YADE's contact point, where the shear
+        # force acts, is then at (R_a - R_b + d) / 2 from a along the centre line (the reference
+        # mechanics uses the same point)
+        R = 1.5 * np.maximum(reach, 1e-12)
         self.clump, self.mem_n, self.mem_s = [], [], []
         for i in range(N):
             a = utils.sphere(tuple(pos[i]), float(R[i]), material=jm)

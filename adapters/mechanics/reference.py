@@ -8,8 +8,9 @@ rotation theta, q = (u_0, theta_0, u_1, ...) [m, rad].
 Channel c between grains a and b, centre line e = (x_b - x_a) / d, facet normal n, area A [m2],
 half-width h0 [m], relaxation shift s_c [m] (Ludwik creep of the contact, accumulated):
   normal member   g_c = (u_b - u_a) . e,  F_n = k_n max(0, -(g_c + 2 h0 + s_c)),  k_n = E A / d
-  shear member    s_c = (I - e e)(u_b - u_a) + (d / 2) e x (theta_a + theta_b)   (relative tangential
-                  displacement at the centre-line midpoint, YADE's contact point for equal radii),
+  shear member    s_c = (I - e e)(u_b - u_a) + e x (l_a theta_a + l_b theta_b)   (relative tangential
+                  displacement at YADE's contact point x_a + l_a e of the member spheres, radius
+                  R_i = 1.5 x the longest centre line of grain i: l_a = (R_a - R_b + d)/2, l_b = d - l_a),
                   force on b: -k_s s_c, k_s = E_c A / (2 max(h0, h_min)); k_s = 0 once torn
   pressure        force -(p_c - p_a) A n on a and +(p_c - p_a) A n on b at the facet centroid x_f,
                   moments about the nuclei at the start of the increment (as the YADE server)
@@ -69,11 +70,20 @@ class ReferenceMechanics(MechanicsSolver):
         self.Bn = sp.csr_matrix((vals, (rows, cols)), shape=(C, n6))
         # opening along the facet normal (the width): (u_b - u_a) . n
         self.Bw = sp.csr_matrix((np.column_stack([s.normal, -s.normal]).ravel(), (rows, cols)), shape=(C, n6))
-        # shear member: s = T (u_b - u_a) + (d/2) S(e) (theta_a + theta_b), T = I - e e
+        # shear member at YADE's contact point c = x_a + l_a e = x_b - l_b e of the member spheres (radius
+        # R_i = 1.5 x the longest centre line of grain i): l_a = (R_a - R_b + d)/2, l_b = d - l_a;
+        # s = T (u_b - u_a) + S(e) (l_a theta_a + l_b theta_b), T = I - e e
+        reach = np.zeros(N)
+        np.maximum.at(reach, a, self.d)
+        np.maximum.at(reach, b, self.d)
+        radius = 1.5 * np.maximum(reach, 1e-12)
+        self.arm_a = 0.5 * (radius[a] - radius[b] + self.d)
+        self.arm_b = self.d - self.arm_a
         T = np.eye(3)[None] - np.einsum("ci,cj->cij", self.e, self.e)
-        R = 0.5 * self.d[:, None, None] * cross_matrix(self.e)
+        S = cross_matrix(self.e)
         r3 = np.arange(3 * C).reshape(C, 3)
-        blocks = [(T, 6 * b), (-T, 6 * a), (R, 6 * a + 3), (R, 6 * b + 3)]
+        blocks = [(T, 6 * b), (-T, 6 * a), (self.arm_a[:, None, None] * S, 6 * a + 3),
+                  (self.arm_b[:, None, None] * S, 6 * b + 3)]
         rr, cc, vv = [], [], []
         for M, off in blocks:
             rr.append(np.repeat(r3, 3, axis=1).ravel())
