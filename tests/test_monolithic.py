@@ -124,8 +124,10 @@ def test_every_solver_combination_runs_the_same_scene(tmp_results):
     assert started["reference_scipy_monolithic"] == ["mechanics:reference"]     # neither YADE nor FreeFEM
     ref = stress["reference_scipy_monolithic"]
     for tag, s in stress.items():
-        # same flow discretisation in FreeFEM and scipy (1e-8); YADE within its geometric floor (1%)
-        tol = 1e-5 if tag.startswith("reference") else 0.01
+        # reference mechanics: the same equations, up to the flow solvers' CG stop (backward error 1e-10 of
+        # |b| + |2 diag(A) p|, which leaves ~1e-5 in the uniform part of a closed network's pressure;
+        # measured 1.0e-5 with FreeFEM): 1e-4; YADE within its geometric floor: 1%
+        tol = 1e-4 if tag.startswith("reference") else 0.01
         assert s == pytest.approx(ref, rel=tol), tag
 
 
