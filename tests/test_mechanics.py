@@ -77,19 +77,18 @@ def test_pressed_grains_do_not_interpenetrate_and_yade_opens_no_port():
         assert st.normal_force[0] == pytest.approx(-p * 1e-8, rel=0.02)
 
 
-def test_contact_creeps_at_ludwik_rate():
-    # a contact held by a constant force F = -p A creeps at v = d (sigma / k_s)^(1/m), sigma = F / A
-    # (n = 0). Each increment relaxes 2% of the elastic overlap, so the measured mean rate matches within 5%.
-    sc = two_grains(h0=0.0)
-    p = -5e6
-    with yade(sc, viscoplastic=True) as mech:
-        dt = 0.5
-        xs = []
-        for _ in range(5):
-            st = mech.advance(np.array([p]), np.array([False]), dt)
-            xs.append(st.positions[1, 0])
+def assert_creeps_at_ludwik_rate(mech, p=-5e6, dt=0.5):
+    """A contact held by a constant force F = -p A (grains of ``two_grains(h0=0)``, d = 1e-4 m) creeps at
+    v = d (sigma / k_s)^(1/m), sigma = F / A (n = 0). Each increment relaxes 2% of the elastic overlap,
+    so the measured mean rate matches within 5%."""
+    xs = [mech.advance(np.array([p]), np.array([False]), dt).positions[1, 0] for _ in range(5)]
     v = -np.diff(xs).mean() / dt
     assert v == pytest.approx(1e-4 * (-p / KS) ** (1 / M), rel=0.05)
+
+
+def test_contact_creeps_at_ludwik_rate():
+    with yade(two_grains(h0=0.0), viscoplastic=True) as mech:
+        assert_creeps_at_ludwik_rate(mech)
 
 
 def test_halving_the_time_step_changes_the_curve_by_less_than_one_percent(tmp_results):

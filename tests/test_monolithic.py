@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from adapters.coupling.loop import IncrementLoop
-from adapters.coupling.monolithic import MonolithicLoop, cluster_operator
+from adapters.coupling.monolithic import MonolithicLoop, cluster_load
 from adapters.flow import make_flow_solver
 from adapters.mechanics import make_reference
 from adapters.mechanics.reference import ReferenceMechanics
@@ -57,8 +57,7 @@ def test_monolithic_increment_satisfies_both_balances_independently(scene):
     diff = (p - res[1].p_nodal)[res[1].p_nodal != case["material"]["p_a"]]       # held nodes are exact
     assert np.abs(diff - np.median(diff)).max() <= 1e-7 * scale
     lab, m = loop.clusters(res[0].state.width, res[1].torn)
-    Q = cluster_operator(loop.P, lab, m, loop.area)
-    assert np.abs(np.where(lab >= 0, Q @ p - case["material"]["p_a"], 0) - res[1].p_mech).max() <= 2e-5 * scale
+    assert np.abs(cluster_load(loop.P, lab, m, loop.area, p, case["material"]["p_a"]) - res[1].p_mech).max() <= 2e-5 * scale
     assert res[1].p_mech.min() < -1e4                # a real suction, not a trivial zero
 
 

@@ -9,7 +9,7 @@ from workflow.config import build_case, load_case
 from workflow.run import run_case
 from workflow.solidification import solidify
 
-from .test_mechanics import E, KS, M, MAT, two_grains
+from .test_mechanics import E, MAT, assert_creeps_at_ludwik_rate, two_grains
 
 TINY = ["geometry.n_grains=20", "geometry.box=[2.7e-4,2.7e-4,2.7e-4]", "geometry.seed=3"]
 
@@ -98,15 +98,8 @@ def test_two_grains_pulled_together_overlap_p_A_over_kn_exactly():
 
 
 def test_contact_creeps_at_ludwik_rate():
-    # as for YADE (tests/test_mechanics.py), here without dynamics: 5% for the discrete relaxation
-    sc = two_grains(h0=0.0)
-    mech = ReferenceMechanics(sc, MAT, 1e-7, viscoplastic=True)
-    p, dt, xs = -5e6, 0.5, []
-    for _ in range(5):
-        st = mech.advance(np.array([p]), np.array([False]), dt)
-        xs.append(st.positions[1, 0])
-    v = -np.diff(xs).mean() / dt
-    assert v == pytest.approx(1e-4 * (-p / KS) ** (1 / M), rel=0.05)
+    # as for YADE (tests/test_mechanics.py), here without dynamics
+    assert_creeps_at_ludwik_rate(ReferenceMechanics(two_grains(h0=0.0), MAT, 1e-7, viscoplastic=True))
 
 
 def test_a_grain_left_without_support_is_determined_and_the_drag_vanishes_with_eps(tiny):

@@ -4,14 +4,14 @@ One process, neither YADE nor FreeFEM: the reference mechanics (adapters/mechani
 lumped grain model solved statically) and the network flow assembled as in adapters/flow/base.py
 (the scipy assembly), solved together. Unknowns: q (grain translations and rotations, free degrees of
 freedom) and p (nodal liquid pressure, free nodes). Residuals:
-  mechanics  R_m(q, p) = dPi/dq = -(f_int(q) + L Q p_rel(p) + f_reg(q))                  [N, N m]
-             p_rel = Q p - p_a on every channel of a liquid cluster (Q: the cluster mean of the channel
+  mechanics  R_m(q, p) = dPi/dq = -(f_int(q) + L p_rel(p) + f_reg(q))                    [N, N m]
+             p_rel = E MP p - p_a on every channel of a liquid cluster (E MP: the cluster mean of the channel
              means, the same interface assumption as the partitioned scheme), 0 on torn/closed ones
   flow       R_f(q, p) = K(h) p + m(h) (p - p_old) + s(w) - q_in                          [m3/s]
              k_t = 2 h_t^3 / (3 mu), m_i = sum_t (2 h_t / (K_l dt)) A_t / 3,
              s_i = sum_t (w_c - w_c,start) / dt A_t / 3,  h_t = w_c / 2,  w = max(0, 2 h0 + B_w q)
 Newton matrix (exact but for the jumps of the active sets), with the cluster pressures x = MP p as
-extra unknowns so that it stays sparse (Q = E MP, E: cluster of each channel):
+extra unknowns so that it stays sparse (E: the cluster of each channel):
   [ K_m(active)         0            -L E ] [dq]     [R_m]
   [ (dR_f/dw) B_w       K + diag(m)   0   ] [dp] = - [R_f]
   [ 0                   -MP           I   ] [dx]     [ 0 ]
@@ -24,7 +24,7 @@ and released again when, at convergence, their reaction says the crack would hav
 Newton solve and updated from its answer until it settles. Rows and columns are equilibrated before
 the sparse LU solve (forces ~1e-2 N, flow rates ~1e-15 m3/s). Converged: the sets are those of the
 previous iterate and both backward errors are below coupling.newton_tol,
-  |R_m| <= tol max(|f_int|, |L Q p_rel|),  |R_f| <= tol (|b| + 1e-6 |2 diag(A) p|), b = m p_old - s
+  |R_m| <= tol max(|f_int|, |L p_rel|),  |R_f| <= tol (|b| + 1e-6 |2 diag(A) p|), b = m p_old - s
 (max norms over the free unknowns; the second flow term only lifts the measure above round-off)
 (the update itself cannot serve: the liquid's stiffness amplifies round-off in q into p). Globalisation:
 a Newton step is shortened so that no width or grain displacement changes by more than h_mean / 4
@@ -54,13 +54,12 @@ def cluster_parts(P: sp.csr_matrix, lab: np.ndarray, m: int, area: np.ndarray):
     return (M @ P).tocsr(), E
 
 
-def cluster_operator(P: sp.csr_matrix, lab: np.ndarray, m: int, area: np.ndarray) -> sp.csr_matrix:
-    """Q = E MP (C x n_nodes): the cluster pressure seen by each channel (dense per cluster: for
-    products only; the Newton matrix keeps the cluster pressures as unknowns instead)."""
+def cluster_load(P, lab, m, area, p, p_a):
+    """Relative cluster pressure on every channel, E MP p - p_a, zero outside every cluster [Pa]."""
     if m == 0:
-        return sp.csr_matrix((len(lab), P.shape[1]))
+        return np.zeros(len(lab))
     MP, E = cluster_parts(P, lab, m, area)
-    return (E @ MP).tocsr()
+    return np.where(lab >= 0, E @ (MP @ p) - p_a, 0.0)
 
 
 class MonolithicLoop(IncrementLoop):
@@ -78,7 +77,6 @@ class MonolithicLoop(IncrementLoop):
         self.K_l = case["material"]["K_l"]
         net = ms.network
         self.tri_third = net.tri_area() / 3.0
-        self.last_regularisation = 0.0
         self._wet = None
         self.d_mean = float(mech.d.mean())
 
@@ -100,7 +98,7 @@ class MonolithicLoop(IncrementLoop):
         cols = np.repeat(net.tri_channel[t], 3)
         return sp.csr_matrix((vals, (rows, cols)), shape=(net.n_nodes, self.C))
 
-    def _evaluate(self, q, p, w_start, dt, torn, front_held, Q, in_cluster, L, q_start, wdof):
+    def _evaluate(self, q, p, w_start, dt, torn, front_held, MP, E, in_cluster, L, q_start, wdof):
         """Residuals of both balances at (q, p); held nodes take their held value."""
         mech = self.mech
         fq = ~mech.fixed
@@ -112,7 +110,7 @@ class MonolithicLoop(IncrementLoop):
         p = p.copy()
         p[held] = value[held]
         fp = ~held
-        p_rel = np.where(in_cluster, Q @ p - self.p_a, 0.0)
+        p_rel = np.where(in_cluster, E @ (MP @ p) - self.p_a, 0.0)
         f_int = mech.internal_force(q, torn)
         f_p = L @ p_rel
         R_m = -(f_int + f_p + mech.regularisation_force(q, q_start))[fq] * wdof
@@ -151,12 +149,8 @@ class MonolithicLoop(IncrementLoop):
         """Newton on (q, p) for a fixed torn set with Armijo backtracking on the scaled residuals.
         Returns q, p, iterations and the backward error reached."""
         mech = self.mech
-        Q = cluster_operator(self.P, lab, m, self.area)
-        if m:
-            MP, E = cluster_parts(self.P, lab, m, self.area)
-            LE = -(L @ E).tocsr()
-        else:
-            MP, LE = sp.csr_matrix((0, self.ms.network.n_nodes)), sp.csr_matrix((L.shape[0], 0))
+        MP, E = cluster_parts(self.P, lab, m, self.area)
+        LE = -(L @ E).tocsr()
         in_cluster = lab >= 0
         fq = ~mech.fixed
         q = q.copy()
@@ -165,7 +159,7 @@ class MonolithicLoop(IncrementLoop):
         wdof = np.tile(np.r_[np.ones(3), np.full(3, 1.0 / self.d_mean)], mech.N)[fq]
         front_held = np.zeros(self.ms.network.n_nodes, dtype=bool)
         releases = 0
-        args = (w_start, dt, torn, front_held, Q, in_cluster, L, q_start, wdof)
+        args = (w_start, dt, torn, front_held, MP, E, in_cluster, L, q_start, wdof)
         ev = self._evaluate(q, p, *args)
         prev = None
         be = np.inf
@@ -205,7 +199,7 @@ class MonolithicLoop(IncrementLoop):
             fp = ~held
             Km = mech.stiffness(torn, active)
             Jfq = self._flow_jacobian(prob, p, ev["w"], dt) @ sp.diags((ev["w_raw"] > 0).astype(float)) @ mech.Bw
-            # cluster pressures x = MP p as extra unknowns keep the matrix sparse (L Q would couple every
+            # cluster pressures x = MP p as extra unknowns keep the matrix sparse (L E MP would couple every
             # grain to every node of its cluster); their rows x - MP p = 0 hold exactly at every iterate
             J = sp.bmat([[Km[fq][:, fq], None, LE[fq]],
                          [Jfq[fp][:, fq], A[fp][:, fp], None],
@@ -269,10 +263,8 @@ class MonolithicLoop(IncrementLoop):
                     lab, m = self.clusters(w, torn)
                     continue
             break
-        Q = cluster_operator(self.P, lab, m, self.area)
-        p_mech = np.where(lab >= 0, Q @ p - self.p_a, 0.0)
+        p_mech = cluster_load(self.P, lab, m, self.area, p, self.p_a)
         st = mech.accept(q, q_start, t_end, torn, p_mech, dt)
-        self.last_regularisation = mech.last_regularisation
         self.torn = torn
         self.width = st.width
         self.p_channel = pc

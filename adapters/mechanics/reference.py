@@ -107,7 +107,6 @@ class ReferenceMechanics(MechanicsSolver):
         self.time = 0.0
         self.saved = None
         self.last_regularisation = 0.0
-        self.last_newton = 0
 
     # ---- pieces shared with the monolithic scheme ----------------------------------------------------
     def prescribed(self, t: float) -> np.ndarray:
@@ -172,7 +171,7 @@ class ReferenceMechanics(MechanicsSolver):
         q = q_start.copy()
         q[self.fixed] = self.prescribed(t_end)[self.fixed]
         free = self.free
-        for it in range(1, self.max_newton + 1):
+        for _ in range(self.max_newton):
             active = self.gap(q) < 0
             K = self.stiffness(torn, active)
             grad = -(self.internal_force(q, torn) + f_ext + self.regularisation_force(q, q_start))
@@ -187,7 +186,6 @@ class ReferenceMechanics(MechanicsSolver):
                     break
                 alpha *= 0.5
             q = q + alpha * step
-            self.last_newton = it
             if alpha == 1.0 and np.array_equal(self.gap(q) < 0, active):
                 # a full step that keeps its active set: Pi is quadratic there, the step was exact
                 return q
