@@ -153,13 +153,13 @@ def test_compare_metrics_from_two_histories():
           "n_torn": t_a.sum(1), "torn_channels": t_a}
     hb = {"strain": strain, "stress": np.array([1.1, 2.1, 2.6]), "p_mean": np.array([-1.1, -2.0, -2.0]),
           "n_torn": t_b.sum(1), "torn_channels": t_b}
-    sa = {"sigma_max_Pa": 2.5, "crack_initiation_strain": 2e-3}
-    sb = {"sigma_max_Pa": 2.6, "crack_initiation_strain": 3e-3}
+    sa, sb = {"end": "max_strain"}, {"error": "CouplingDiverged: ..."}
     m = metrics(ha, hb, sa, sb)
     assert m["rel_diff_sigma_max"] == pytest.approx(0.1 / 2.6)
     assert m["rel_diff_crack_initiation_strain"] == pytest.approx(1 / 3)
     assert m["torn_set_jaccard"] == pytest.approx(1 / 3)
     assert m["max_rel_diff_pressure"] == pytest.approx(0.1 / 1.1)      # before the first tear (strain 2e-3)
+    assert m["end_monolithic"].startswith("CouplingDiverged") and m["final_strain_partitioned"] == 3e-3
     assert m["goal_met"] is False
 
 

@@ -3,7 +3,8 @@
 Writes results/<case>/compare/: partitioned/ and monolithic/ (each a full result folder),
 compare_stress_strain.png, compare_pressure_strain.png and compare.json with
 - rel_diff_sigma_max = |sigma_max,part - sigma_max,mono| / sigma_max,mono (the same for the
-  crack-initiation strain, the strain of the first increment with a torn channel);
+  crack-initiation strain, the strain of the first increment with a torn channel), both taken from
+  the histories, so that a run that stopped with an error counts for what it reached;
 - torn_set_jaccard = |T_part & T_mono| / |T_part | T_mono| of the torn channels at the end of each run,
   and at the last strain both runs reached (torn_set_jaccard_common_strain);
 - max_rel_diff_pressure = max over the strains before the first tear of |p_mean,part - p_mean,mono| /
@@ -14,6 +15,7 @@ The monolithic run is the reference: same scene, coupling.scheme = "monolithic".
 """
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -44,18 +46,21 @@ def _jaccard(a: np.ndarray, b: np.ndarray) -> float | None:
 
 def metrics(hp: dict, hm: dict, sp: dict, sm: dict) -> dict:
     """The comparison figures from two histories (partitioned ``hp``, monolithic ``hm``) and summaries."""
+    # from the histories, so that a run that stopped with an error still counts for what it reached
+    sig = {k: float(h["stress"].max()) for k, h in (("p", hp), ("m", hm))}
+    init = {k: (float(h["strain"][np.argmax(h["n_torn"] > 0)]) if (h["n_torn"] > 0).any() else None)
+            for k, h in (("p", hp), ("m", hm))}
     out = {
-        "sigma_max_partitioned_Pa": sp.get("sigma_max_Pa"), "sigma_max_monolithic_Pa": sm.get("sigma_max_Pa"),
-        "crack_initiation_strain_partitioned": sp.get("crack_initiation_strain"),
-        "crack_initiation_strain_monolithic": sm.get("crack_initiation_strain"),
-        "end_partitioned": sp.get("end"), "end_monolithic": sm.get("end"),
-        "final_strain_partitioned": sp.get("final_strain"), "final_strain_monolithic": sm.get("final_strain"),
+        "sigma_max_partitioned_Pa": sig["p"], "sigma_max_monolithic_Pa": sig["m"],
+        "crack_initiation_strain_partitioned": init["p"], "crack_initiation_strain_monolithic": init["m"],
+        "end_partitioned": sp.get("end", sp.get("error")), "end_monolithic": sm.get("end", sm.get("error")),
+        "final_strain_partitioned": float(hp["strain"][-1]), "final_strain_monolithic": float(hm["strain"][-1]),
         "wall_s_partitioned": sp.get("wall_s"), "wall_s_monolithic": sm.get("wall_s"),
         "solvers_partitioned": sp.get("solvers_started"), "solvers_monolithic": sm.get("solvers_started"),
         "regularisation_force_ratio_max_monolithic": sm.get("regularisation_force_ratio_max"),
     }
-    out["rel_diff_sigma_max"] = _rel(sp.get("sigma_max_Pa"), sm.get("sigma_max_Pa"))
-    out["rel_diff_crack_initiation_strain"] = _rel(sp.get("crack_initiation_strain"), sm.get("crack_initiation_strain"))
+    out["rel_diff_sigma_max"] = _rel(sig["p"], sig["m"])
+    out["rel_diff_crack_initiation_strain"] = _rel(init["p"], init["m"])
     tp, tm = hp.get("torn_channels"), hm.get("torn_channels")
     if tp is not None and tm is not None and len(tp) and len(tm):
         out["torn_set_jaccard"] = _jaccard(tp[-1].astype(bool), tm[-1].astype(bool))
@@ -120,8 +125,8 @@ def run_pair(name: str, overrides: list[str]) -> dict:
         case.name = label
         try:
             summaries[label] = run_case(case)
-        except Exception as exc:            # the folder and its summary.json say what happened
-            summaries[label] = {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
+        except Exception:                   # its folder and summary.json say what happened
+            summaries[label] = json.loads((root / label / "summary.json").read_text())
     hist = {k: _history(root / k) if (root / k / "history.h5").is_file() else None for k in summaries}
     if hist["partitioned"] is None or hist["monolithic"] is None:
         res = {"status": "failed", "errors": {k: s.get("error") for k, s in summaries.items()}}
