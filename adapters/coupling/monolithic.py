@@ -126,7 +126,30 @@ class MonolithicLoop(IncrementLoop):
         return dict(q=q, p=p, prob=prob, A=A, held=held, w=w, w_raw=w_raw, R_m=R_m, R_f=R_f, m_scale=m_scale,
                     f_scale=f_scale, front=crack_front(self.ms.network, prob), supply=supply)
 
-    def _solve_round(self, dt, torn, lab, m, w_start, q, p, q_start, t_end, L, passes: int = 8):
+    def _solve_round(self, dt, torn, lab, m, w_start, q, p, q_start, t_end, L):
+        """One torn set: Newton from the current iterate; if that fails, continuation in the
+        regularisation, eps = 1e-2, 1e-3, ... down to mechanics.regularisation, each stage starting from
+        the last (the mechanisms left by tears make the first Newton steps huge and the line search
+        crawl; with a stiffer drag they are well posed, and the answer moves smoothly with eps)."""
+        try:
+            return self._passes(dt, torn, lab, m, w_start, q, p, q_start, t_end, L)
+        except CouplingDiverged as exc:
+            if exc.reason != "iterations":
+                raise
+        mech = self.mech
+        target = mech.eps
+        stages = [e for e in 10.0 ** np.arange(-2, -13, -1) if e > target * 1.0001] + [target]
+        total = 0
+        try:
+            for eps in stages:
+                mech.eps = eps
+                q, p, its, be = self._passes(dt, torn, lab, m, w_start, q, p, q_start, t_end, L)
+                total += its
+        finally:
+            mech.eps = target
+        return q, p, total, be
+
+    def _passes(self, dt, torn, lab, m, w_start, q, p, q_start, t_end, L, passes: int = 8):
         """The wet set (h > h_closed) is held fixed during a Newton solve and updated from its answer until
         it no longer changes: switching it inside Newton makes the residual jump (nodes become held)."""
         net = self.ms.network
