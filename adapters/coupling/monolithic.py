@@ -21,7 +21,8 @@ Active sets, re-evaluated every Newton iteration: compressed contacts (gap < 0),
 pressure), crack-front nodes (shared by a torn and an intact triangle) found above p_a are held at p_a,
 and released again when, at convergence, their reaction says the crack would have to supply liquid
 (complementarity: held <=> liquid expelled, free <=> p <= p_a). The wet set is held fixed within a
-Newton solve and updated from its answer until it settles. Rows and columns are equilibrated before
+Newton solve and updated from its answer until it settles. A round where Newton fails is solved
+again by continuation in the regularisation eps (1e-2, 1e-3, ... down to mechanics.regularisation). Rows and columns are equilibrated before
 the sparse LU solve (forces ~1e-2 N, flow rates ~1e-15 m3/s). Converged: the sets are those of the
 previous iterate and both backward errors are below coupling.newton_tol,
   |R_m| <= tol max(|f_int|, |L p_rel|),  |R_f| <= tol (|b| + 1e-6 |2 diag(A) p|), b = m p_old - s
