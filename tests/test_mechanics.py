@@ -91,17 +91,34 @@ def test_contact_creeps_at_ludwik_rate():
         assert_creeps_at_ludwik_rate(mech)
 
 
-def test_halving_the_time_step_changes_the_curve_by_less_than_one_percent(tmp_results):
+def dry_curves(tmp_results, model, steps):
     base = ["geometry.n_grains=30", "geometry.box=[3e-4,3e-4,3e-4]", "effects.flow=false", "effects.failure=false",
-            "mechanics.max_strain=1.5e-3", "output.png=false"]
+            "mechanics.max_strain=1.5e-3", "output.png=false", f"mechanics.grain_model={model}"]
     curves = []
-    for steps in (2000, 4000):
-        s = run_case(load_case("gs094", base + [f"mechanics.steps_per_increment={steps}", f"output.directory=\"r{steps}\""]))
+    for n in steps:
+        s = run_case(load_case("gs094", base + [f"mechanics.steps_per_increment={n}", f"output.directory=\"r{n}\""]))
         import h5py
-        with h5py.File(tmp_results / f"r{steps}" / "gs094" / "history.h5") as f:
+        with h5py.File(tmp_results / f"r{n}" / "gs094" / "history.h5") as f:
             curves.append(f["stress"][:])
         assert s["solvers_started"] == ["mechanics:yade"]     # a dry test never starts FreeFEM
+    return curves
+
+
+def test_halving_the_time_step_changes_the_curve_by_less_than_one_percent(tmp_results):
+    curves = dry_curves(tmp_results, "lumped", (2000, 4000))
     assert np.abs(curves[0] - curves[1]).max() <= 0.01 * np.abs(curves[1]).max()
+
+
+def test_bonded_curve_converges_as_the_time_step_is_halved(tmp_results):
+    # the bonded lattice converges more slowly: measured at strain 1.5e-3, 161.5 / 151.0 / 147.3 kPa
+    # with 2000 / 4000 / 8000 steps per increment (1000 steps: 173.9 kPa, 18% stiff). Asserted: the
+    # change shrinks with each halving and the last halving changes the curve by < 4% of its maximum
+    # (measured 3.3%, at the second increment)
+    curves = dry_curves(tmp_results, "bonded", (2000, 4000, 8000))
+    d1 = np.abs(curves[0] - curves[1]).max()
+    d2 = np.abs(curves[1] - curves[2]).max()
+    assert d2 < 0.6 * d1
+    assert d2 <= 0.04 * np.abs(curves[2]).max()
 
 
 def test_a_dead_yade_stops_the_run_with_a_clear_message():
