@@ -16,20 +16,20 @@ extra unknowns so that it stays sparse (E: the cluster of each channel):
   [ (dR_f/dw) B_w       K + diag(m)   0   ] [dp] = - [R_f]
   [ 0                   -MP           I   ] [dx]     [ 0 ]
   dR_f/dw_c over the wet triangles t of c: (h_t^2 / mu) (G_t p_t)_i + (1/(K_l dt)) (A_t/3)(p_i - p_old,i) + A_t / (3 dt)
-Active sets, re-evaluated every Newton iteration: compressed contacts (gap < 0), wet triangles
-(h > h_closed, not torn), nodes held at p_a (no wet triangle, or a cluster with nothing fixing its
-pressure), crack-front nodes (shared by a torn and an intact triangle) found above p_a are held at p_a,
-and released again when, at convergence, their reaction says the crack would have to supply liquid
-(complementarity: held <=> liquid expelled, free <=> p <= p_a). The wet set is held fixed within a
-Newton solve and updated from its answer until it settles. A round where Newton fails is solved
-again by continuation in the regularisation eps (1e-2, 1e-3, ... down to mechanics.regularisation). Rows and columns are equilibrated before
-the sparse LU solve (forces ~1e-2 N, flow rates ~1e-15 m3/s). Converged: the sets are those of the
-previous iterate and both backward errors are below coupling.newton_tol,
+Sets: compressed contacts (gap < 0) are re-evaluated at every Newton iterate; the wet triangles
+(h > h_closed, not torn) are held fixed within a Newton solve and updated from its answer until they
+settle (switching them inside Newton made the residual jump); nodes are held at p_a where no wet
+triangle touches them or their cluster has nothing fixing its pressure; crack-front nodes (shared by a
+torn and an intact triangle) found above p_a are held at p_a and released again when, at convergence,
+their reaction says the crack would have to supply liquid (complementarity: held <=> liquid expelled,
+free <=> p <= p_a). Rows and columns are equilibrated before the sparse LU solve (forces ~1e-2 N,
+flow rates ~1e-15 m3/s); Armijo backtracking on the scaled residuals. Converged: the contact set is
+that of the previous iterate and both backward errors are below coupling.newton_tol,
   |R_m| <= tol max(|f_int|, |L p_rel|),  |R_f| <= tol (|b| + 1e-6 |2 diag(A) p|), b = m p_old - s
-(max norms over the free unknowns; the second flow term only lifts the measure above round-off)
-(the update itself cannot serve: the liquid's stiffness amplifies round-off in q into p). Globalisation:
-a Newton step is shortened so that no width or grain displacement changes by more than h_mean / 4
-(after tears, loose grains would otherwise be sent far through contacts not yet active). Then the failure rule; new tears start a new round from the current
+(max norms over the free unknowns; the second flow term only lifts the measure above round-off; the
+update itself cannot serve: the liquid's stiffness amplifies round-off in q into p). A round where
+Newton fails is solved again by continuation in the regularisation eps (1e-2, 1e-3, ... down to
+mechanics.regularisation). Then the failure rule; new tears start a new round from the current
 iterate; an increment that does not converge in coupling.newton_max_iterations is halved (as partitioned).
 """
 from __future__ import annotations
@@ -64,9 +64,8 @@ def cluster_load(P, lab, m, area, p, p_a):
 
 
 class MonolithicLoop(IncrementLoop):
-    """Same interface and halving as :class:`IncrementLoop`; ``mech`` must be the reference mechanics."""
-
-    scheme = "monolithic"
+    """Same interface and halving as :class:`IncrementLoop`; ``mech`` must be the reference mechanics.
+    ``IncrementResult.residuals`` holds the backward error reached in each tear round."""
 
     def __init__(self, case, ms, mech, graph=None):
         super().__init__(case, ms, mech, flow=None, graph=graph)
@@ -80,12 +79,13 @@ class MonolithicLoop(IncrementLoop):
         self.tri_third = net.tri_area() / 3.0
         self._wet = None
         self.d_mean = float(mech.d.mean())
+        stiffness(net, np.zeros(len(net.triangles)))         # caches the P1 pattern: G_t per triangle
+        self.G = net._stiffness_pattern.G
 
     def _flow_jacobian(self, prob, p, w, dt) -> sp.csr_matrix:
         """dR_f/dw (n_nodes x C) at the current iterate (no h-derivative where the imposed wet set holds h)."""
         net = self.ms.network
-        stiffness(net, np.zeros(len(prob.h)))              # makes sure the pattern (G_t) is cached
-        G = net._stiffness_pattern.G
+        G = self.G
         tri = net.triangles
         wet = (prob.h > prob.h_closed) & ~prob.torn
         t = np.nonzero(wet)[0]
@@ -190,7 +190,6 @@ class MonolithicLoop(IncrementLoop):
         for it in range(1, self.max_it + 2):
             q, p = ev["q"], ev["p"]
             active = mech.gap(q) < 0
-            wet = ev["prob"].h > ev["prob"].h_closed
             be_m = float(np.abs(ev["R_m"]).max()) / ev["m_scale"] if len(ev["R_m"]) else 0.0
             be_f = float(np.abs(ev["R_f"]).max()) / ev["f_scale"] if len(ev["R_f"]) else 0.0
             be = max(be_m, be_f)
@@ -204,7 +203,7 @@ class MonolithicLoop(IncrementLoop):
                 ev = self._evaluate(q, p, *args)
                 prev = None
                 continue
-            if be <= self.tol and prev is not None and np.array_equal(prev[0], active) and np.array_equal(prev[1], wet):
+            if be <= self.tol and prev is not None and np.array_equal(prev, active):
                 # complementarity on the front: a held node must expel liquid into the crack; one that would
                 # need liquid from it (the air cannot supply any) is released to suction
                 need = ev["supply"] > self.tol * ev["f_scale"]
@@ -217,7 +216,7 @@ class MonolithicLoop(IncrementLoop):
                 return q, p, it - 1, be
             if it > self.max_it:
                 break
-            prev = (active, wet)
+            prev = active
             # the block Newton system (exact Jacobian for these sets), equilibrated and factorised
             prob, A, held = ev["prob"], ev["A"], ev["held"]
             fp = ~held
@@ -268,14 +267,14 @@ class MonolithicLoop(IncrementLoop):
         L = mech.pressure_load(q_start)
         lab, m = self.clusters(w_start, torn)
         q, p = q_start.copy(), self.p_nodal.copy()
-        n_new, total, updates = 0, 0, []
+        n_new, total, errors = 0, 0, []
         while True:
             try:
-                q, p, its, upd = self._solve_round(dt, torn, lab, m, w_start, q, p, q_start, t_end, L)
+                q, p, its, be = self._solve_round(dt, torn, lab, m, w_start, q, p, q_start, t_end, L)
             except CouplingDiverged as exc:
                 raise CouplingDiverged(str(exc), n_new, exc.reason) from None
             total += its
-            updates.append(upd)
+            errors.append(be)
             w = np.maximum(2 * mech.scene.h0 + mech.Bw @ q, 0.0)
             pc = self.P @ p
             pc[torn] = self.p_a
@@ -293,4 +292,4 @@ class MonolithicLoop(IncrementLoop):
         self.width = st.width
         self.p_channel = pc
         self.p_nodal = p
-        return IncrementResult(dt, st, pc.copy(), p.copy(), torn.copy(), n_new, total, updates, p_mech=p_mech)
+        return IncrementResult(dt, st, pc.copy(), p.copy(), torn.copy(), n_new, total, errors, p_mech=p_mech)
