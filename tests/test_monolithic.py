@@ -166,3 +166,22 @@ def test_compare_metrics_from_two_histories():
 def test_monolithic_reference_mechanics_is_the_case_mechanics(scene):
     case, ms = scene
     assert isinstance(make_reference(case, ms), ReferenceMechanics)
+
+
+@pytest.mark.yade
+@pytest.mark.freefem
+def test_make_compare_writes_its_figures_and_overlays(tmp_results):
+    from workflow.run import main
+    sets = [s for s in TINY if not s.startswith("output.")] + ["mechanics.max_strain=2e-3", "effects.failure=false"]
+    assert main(["compare", "gs094", "--set", *sets]) == 0
+    out = tmp_results / "results" / "gs094" / "compare"
+    import json
+    res = json.loads((out / "compare.json").read_text())
+    assert res["status"] == "ok" and res["solvers_partitioned"] == ["mechanics:yade", "flow:freefem"]
+    assert res["solvers_monolithic"] == ["mechanics:reference"]
+    # no tear in this short run: no crack-initiation figure, so the goal cannot be met
+    assert res["rel_diff_crack_initiation_strain"] is None and res["goal_met"] is False
+    assert res["max_rel_diff_stress_before_tear"] < 0.01         # measured 0.3% (YADE at 1000 steps)
+    for name in ("compare_stress_strain.png", "compare_pressure_strain.png", "partitioned/history.h5",
+                 "monolithic/history.h5"):
+        assert (out / name).is_file(), name
