@@ -185,3 +185,16 @@ def test_make_compare_writes_its_figures_and_overlays(tmp_results):
     for name in ("compare_stress_strain.png", "compare_pressure_strain.png", "partitioned/history.h5",
                  "monolithic/history.h5"):
         assert (out / name).is_file(), name
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="known defect: at dt = 2 s the partitioned IQN iterations settle on a far root "
+                   "(cluster pressure ~ -4 GPa, every channel squeezed shut); docs/coupling.md")
+def test_partitioned_finds_the_physical_root_with_large_increments(scene):
+    case, ms = scene
+    c = load_case("gs094", TINY + ["mechanics.strain_increment=2e-3", "effects.failure=false", "coupling.abs_tol=1",
+                                   "coupling.rel_tol=1e-12"])
+    ref, _ = monolithic_run(c, ms, n=1, dt=2.0)
+    mech = make_reference(c, ms)
+    with make_flow_solver("scipy", ms.network, c["geometry"]["box"], "direct") as flow:
+        res = IncrementLoop(c, ms, mech, flow).step(2.0)
+    assert np.abs(res.p_mech - ref[0].p_mech).max() <= 1e-3 * np.abs(ref[0].p_mech).max()
