@@ -163,11 +163,12 @@ class MonolithicLoop(IncrementLoop):
             total += its
             w = np.maximum(2 * self.mech.scene.h0 + self.mech.Bw @ q, 0.0)
             wet = (0.5 * w[net.tri_channel] > self.h_closed) & ~tri_torn
-            if np.array_equal(wet, self._wet):
+            switching = int((wet != self._wet).sum())
+            if switching == 0:
                 return q, p, total, be
             self._wet = wet
         raise CouplingDiverged(f"the wet channel set did not settle in {passes} monolithic Newton solves "
-                               f"({int((wet != self._wet).sum())} triangles still switching)", 0, "iterations")
+                               f"({switching} triangles switched in the last)", 0, "iterations")
 
     def _newton(self, dt, torn, lab, m, w_start, q, p, q_start, t_end, L):
         """Newton on (q, p) for a fixed torn set with Armijo backtracking on the scaled residuals.
