@@ -28,6 +28,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 import numpy as np  # noqa: E402
 
 from adapters import wire  # noqa: E402
+from adapters.mechanics.ludwik import relaxed_overlap  # noqa: E402
 
 
 def read_exact(fd, n):
@@ -262,16 +263,14 @@ class Scene:
 
     def relax(self, dt):
         """Ludwik (n = 0) relaxation, exact for a fixed total displacement, of compressed contacts and
-        of the bonds inside grains (in tension or compression): d(delta_e)/dt = -d (k delta_e/(A k_s))^(1/m)."""
-        q = 1.0 / self.m_lud
+        of the bonds inside grains (in tension or compression): adapters/mechanics/ludwik.py."""
         for j, ib in enumerate(self.Ib):
             bp = ib.phys
             de = float(ib.geom.penetrationDepth - bp.unp)                 # signed elastic closure
             if de == 0.0:
                 continue
-            rate = self.bond_d[j] * (self.bond_kn[j] / (self.bond_area[j] * self.k_lud)) ** q
-            a = abs(de)
-            a_new = (a ** (1 - q) + (q - 1) * rate * dt) ** (1 / (1 - q))
+            a_new = float(relaxed_overlap(abs(de), self.bond_d[j], self.bond_kn[j], self.bond_area[j],
+                                          self.k_lud, self.m_lud, dt))
             bp.unp = float(ib.geom.penetrationDepth - np.sign(de) * a_new)
         for c in range(len(self.In)):
             ip = self.In[c].phys
@@ -279,8 +278,7 @@ class Scene:
             if fn <= 0:
                 continue
             de = fn / self.kn[c]                                      # elastic overlap
-            rate = self.d0[c] * (self.kn[c] / (self.area[c] * self.k_lud)) ** q
-            de_new = (de ** (1 - q) + (q - 1) * rate * dt) ** (1 / (1 - q))
+            de_new = float(relaxed_overlap(de, self.d0[c], self.kn[c], self.area[c], self.k_lud, self.m_lud, dt))
             ip.initD = float(ip.initD + (de - de_new))
 
     def observe(self, ke_max):

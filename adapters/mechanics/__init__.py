@@ -13,12 +13,17 @@ def increment_time(case) -> float:
     return m["strain_increment"] / m["strain_rate"]
 
 
+def shear_h_min(case, ms) -> float:
+    """Lower bound of h in the channel shear stiffness E_c A / (2h) [m]."""
+    return case["mechanics"]["h_min_fraction"] * float(ms.channels.half_width.mean())
+
+
 def make_mechanics_solver(case, ms) -> MechanicsSolver:
     m = case["mechanics"]
     scene = build_scene(case, ms)
     if m["solver"] == "yade":
         dt_step = increment_time(case) / m["steps_per_increment"]
-        h_min = m["h_min_fraction"] * float(ms.channels.half_width.mean())
+        h_min = shear_h_min(case, ms)
         if m["grain_model"] == "bonded":
             from .bonded import BondedYadeMechanics
             return BondedYadeMechanics(case, ms, dt_step, m["damping"], m["mass_factor"], h_min, m["sub_particles"])
@@ -34,6 +39,5 @@ def make_reference(case, ms, scene=None):
     """The in-process quasi-static lumped model (also the mechanics half of the monolithic scheme)."""
     from .reference import ReferenceMechanics
     m = case["mechanics"]
-    h_min = m["h_min_fraction"] * float(ms.channels.half_width.mean())
-    return ReferenceMechanics(scene or build_scene(case, ms), case["material"], h_min, m["regularisation"],
+    return ReferenceMechanics(scene or build_scene(case, ms), case["material"], shear_h_min(case, ms), m["regularisation"],
                               case["effects"]["viscoplasticity"])

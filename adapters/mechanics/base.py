@@ -118,9 +118,20 @@ class MechState:
 
 
 class MechanicsSolver(Closable):
-    """Interface: advance(p_rel, torn, dt) -> MechState; save(); restore(); close()."""
+    """Interface: advance(p_rel, torn, dt) -> MechState; save(); restore(); close(). ``scene`` is the
+    MechScene it solves; ``last_regularisation`` is the largest regularisation force over the largest
+    contact force of the last advance, for solvers that regularise (None otherwise)."""
 
     name = "abstract"
+    scene: MechScene
+    last_regularisation: float | None = None
+
+    def grain_von_mises(self, st: MechState, p_rel) -> np.ndarray:
+        """Von Mises stress of each grain [Pa] (Love-Weber over the forces on the grain)."""
+        return von_mises(st.grain_stress(self.scene, p_rel))
+
+    def grain_displacement(self, st: MechState) -> np.ndarray:
+        return st.positions - self.scene.pos
 
     def advance(self, p_rel: np.ndarray, torn: np.ndarray, dt: float, relax: bool = True) -> MechState:
         raise NotImplementedError  # pragma: no cover

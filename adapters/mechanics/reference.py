@@ -31,7 +31,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .base import MechanicsSolver, MechScene, MechState, von_mises
+from .base import MechanicsSolver, MechScene, MechState
+from .ludwik import relaxed_overlap
 
 
 def cross_matrix(v: np.ndarray) -> np.ndarray:
@@ -220,18 +221,10 @@ class ReferenceMechanics(MechanicsSolver):
 
     def relax(self, fn, dt):
         """Ludwik (n = 0) creep of the compressed contacts, exact for a fixed closure (as the YADE server)."""
-        qx = 1.0 / self.m_lud
         on = fn > 0
         de = fn[on] / self.kn[on]
-        rate = self.d[on] * (self.kn[on] / (self.scene.area[on] * self.k_lud)) ** qx
-        de_new = (de ** (1 - qx) + (qx - 1) * rate * dt) ** (1 / (1 - qx))
-        self.shift[on] += de - de_new
-
-    def grain_von_mises(self, st: MechState, p_rel) -> np.ndarray:
-        return von_mises(st.grain_stress(self.scene, p_rel))
-
-    def grain_displacement(self, st: MechState) -> np.ndarray:
-        return st.positions - self.scene.pos
+        self.shift[on] += de - relaxed_overlap(de, self.d[on], self.kn[on], self.scene.area[on], self.k_lud,
+                                               self.m_lud, dt)
 
     def save(self):
         self.saved = (self.q.copy(), self.shift.copy(), self.torn.copy(), self.time)

@@ -14,7 +14,7 @@ import numpy as np
 
 from .. import wire
 from ..process import SolverDied, SolverProcess
-from .base import MechanicsSolver, MechScene, MechState, von_mises
+from .base import MechanicsSolver, MechScene, MechState
 
 SERVER = Path(__file__).resolve().parents[2] / "yade_scripts" / "grains_server.py"
 YADE_PY = "/usr/bin/python3"
@@ -67,13 +67,6 @@ class YadeMechanics(MechanicsSolver):
             if not np.all(np.isfinite(getattr(st, name))):
                 raise FloatingPointError(f"YADE returned non-finite {name}: the DEM step is unstable")
         return st
-
-    def grain_von_mises(self, st: MechState, p_rel) -> np.ndarray:
-        """Von Mises stress of each grain [Pa] (Love-Weber over the forces on the grain)."""
-        return von_mises(st.grain_stress(self.scene, p_rel))
-
-    def grain_displacement(self, st: MechState) -> np.ndarray:
-        return st.positions - self.scene.pos
 
     def save(self):
         self._call("save")

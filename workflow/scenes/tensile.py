@@ -80,7 +80,7 @@ def run(ctx) -> dict:
             st = res.state
             strain = st.time * rate
             sigma = st.stress(scene, face)
-            if hasattr(mech, "last_regularisation"):
+            if mech.last_regularisation is not None:
                 reg.append(mech.last_regularisation)
             ratio = st.kinetic_max / st.elastic if st.elastic > 0 else 0.0
             ke_ratio.append(ratio)
