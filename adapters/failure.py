@@ -65,8 +65,15 @@ def connected_to_air(graph: ChannelGraph, torn: np.ndarray) -> np.ndarray:
 
 
 def apply_failure(graph: ChannelGraph, p: np.ndarray, half_width: np.ndarray, torn: np.ndarray,
-                  gamma_cos: float, p_a: float) -> np.ndarray:
-    """New torn set after the criterion with cascades (pressures held fixed during the cascade)."""
+                  gamma_cos: float, p_a: float, cascade: bool = True) -> np.ndarray:
+    """New torn set after the criterion.
+
+    cascade=True: the tears cascade with the pressures held fixed (each new tear connects its neighbours,
+    tested with the same field, until nothing changes). cascade=False: one generation only, the channels
+    connected to the air now that fail now; the caller solves the coupled problem again with them torn
+    and calls again, so that every generation is tested on pressures that know the tears before it
+    (``failure.cascade = "resolved"``).
+    """
     torn = torn.copy()
     with np.errstate(divide="ignore"):
         threshold = np.where(half_width > 0, p_a - gamma_cos / half_width, -np.inf)
@@ -75,6 +82,8 @@ def apply_failure(graph: ChannelGraph, p: np.ndarray, half_width: np.ndarray, to
         if not cand.any():
             return torn
         torn |= cand
+        if not cascade:
+            return torn
 
 
 def cavitation_pressure_max(graph: ChannelGraph, half_width: np.ndarray, torn: np.ndarray, gamma_cos: float,

@@ -78,3 +78,90 @@ def test_non_finite_values_never_reach_a_solver():
     mech = YadeMechanics.__new__(YadeMechanics)          # the check runs before anything is sent
     with pytest.raises(FloatingPointError, match="non-finite input"):
         mech._call("advance", [np.array([0.0, np.inf])])
+
+
+class DynamicMockMechanics(MockMechanics):
+    """Ends every increment longer than ``dynamic_above`` still moving: kinetic energy at the end of the
+    increment 5% of the elastic energy (above the 1% limit), yet far from losing equilibrium."""
+
+    def __init__(self, w0, dynamic_above, **kw):
+        super().__init__(w0, **kw)
+        self.dynamic_above = dynamic_above
+
+    def advance(self, p_rel, torn, dt, relax=True):
+        st = super().advance(p_rel, torn, dt, relax)
+        st.kinetic_end = 0.05 * st.elastic if dt > self.dynamic_above else 0.0
+        return st
+
+
+def test_an_increment_that_is_not_quasi_static_is_shortened(tiny):
+    case, ms = tiny
+    res = run(case, ms, DynamicMockMechanics(2 * ms.channels.half_width, dynamic_above=0.3), n=1)
+    assert res[0].halvings == 1 and res[0].dt == pytest.approx(0.25)
+    strict = load_case("gs094", ["geometry.n_grains=20", "geometry.box=[2.7e-4,2.7e-4,2.7e-4]",
+                                 "effects.failure=false", "coupling.max_halvings=0"])
+    with pytest.raises(CouplingDiverged, match="not quasi-static: kinetic/elastic energy 5.000e-02"):
+        run(strict, ms, DynamicMockMechanics(2 * ms.channels.half_width, dynamic_above=0.3), n=1)
+
+
+def test_accepted_increments_close_the_volume_balance_and_never_on_a_first_step(tiny):
+    # the accepted iterate was evaluated (the mechanics carried exactly those pressures) with a volume
+    # residual within coupling.volume_tol, and never on the first (relaxation) step of a round
+    case, ms = tiny
+    for tol in (1e-2, 1e-5):
+        c = load_case("gs094", ["geometry.n_grains=20", "geometry.box=[2.7e-4,2.7e-4,2.7e-4]", "effects.failure=false",
+                                f"coupling.volume_tol={tol}"])
+        mech = MockMechanics(2 * ms.channels.half_width)
+        res = run(c, ms, mech)
+        for r in res:
+            assert r.verified and r.volume_residual <= tol and r.iterations >= 2
+            # the widths returned are those the mechanics gave for the accepted pressures
+            w_check = np.maximum(mech.saved[0] + (mech.u + mech.c * r.p_mech) * r.dt, 0.0)
+            assert np.allclose(r.state.width, w_check, rtol=0, atol=1e-18)
+
+
+def test_the_bracket_keeps_proposals_between_the_known_signs():
+    from adapters.coupling.loop import Bracket
+    b = Bracket(2)
+    b.update(np.array([0.0, 0.0]), np.array([3.0, -1.0]))       # root of 1 below 0, root of 2 above 0
+    # one-sided: a proposal on the wrong side is reflected, one on the right side passes
+    assert b.safeguard(np.array([5.0, 2.0])).tolist()[0] < 0 and b.safeguard(np.array([5.0, 2.0]))[1] == 2.0
+    b.update(np.array([-4.0, 1.0]), np.array([-5.0, 2.0]))      # now closed: [-4, 0] and [0, 1]
+    out = b.safeguard(np.array([-100.0, 7.0]))
+    assert -4.0 < out[0] < 0.0 and 0.0 < out[1] < 1.0
+    # regula falsi inside the bracket: f(-4) = -5, f(0) = 3 -> -4 + 4 * 5/8
+    assert out[0] == pytest.approx(-1.5)
+    inside = np.array([-2.0, 0.5])
+    assert np.array_equal(b.safeguard(inside), inside)
+    # hard bounds (no sign known there): a proposal beyond one goes halfway from the current iterate
+    hb = Bracket(1, -10.0, 10.0)
+    assert hb.safeguard(np.array([1e9]), np.array([2.0]))[0] == pytest.approx(6.0)
+    assert hb.safeguard(np.array([-1e9]), np.array([2.0]))[0] == pytest.approx(-4.0)
+
+
+def test_a_tear_makes_the_accelerator_forget_the_old_operator(tiny):
+    # columns learnt before a tear describe another operator (other channels carry liquid): after the tear
+    # the round starts afresh, even when the number of clusters is unchanged
+    from adapters.coupling.acceleration import IQNILS
+    acc = IQNILS(1e-3)
+    acc.start_increment()
+    acc.next(np.array([0.0]), np.array([-1.0]))
+    acc.next(np.array([-1e-3]), np.array([-0.5]))
+    acc.start_increment()
+    assert acc.old_V
+    acc.forget()
+    assert not acc.old_V and not acc.V
+    # and the loop calls it when a tear changes the torn set
+    case, ms = tiny
+    c = load_case("gs094", ["geometry.n_grains=20", "geometry.box=[2.7e-4,2.7e-4,2.7e-4]", "effects.failure=true"])
+    from adapters.failure import channel_graph
+    graph = channel_graph(ms.network, len(ms.channels.half_width), c["failure"]["free_faces"])
+    mech = MockMechanics(2 * ms.channels.half_width, u=1e-6)     # suction ~ -u/c = -10 MPa: tears
+    with make_flow_solver("scipy", ms.network, c["geometry"]["box"], "direct") as flow:
+        loop = IncrementLoop(c, ms, mech, flow, graph)
+        calls = []
+        forget = loop.acc.forget
+        loop.acc.forget = lambda: (calls.append(1), forget())
+        res = [loop.step(0.5) for _ in range(6)]
+    n_rounds_with_tears = sum(1 for r in res if r.new_tears)
+    assert n_rounds_with_tears > 0 and len(calls) >= n_rounds_with_tears

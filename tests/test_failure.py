@@ -84,3 +84,18 @@ def test_crack_front_holds_suction_but_expels_over_pressure(row, wdot, held_at_f
         assert p[wet_nodes].max() > 0 and np.all(p[wet_nodes] >= -1e-9 * p.max())
     else:
         assert np.all(p[wet_nodes] < 0) and np.all(p[front] < 0)
+
+
+def test_one_generation_of_tears_without_the_held_pressure_cascade():
+    # a chain of four channels, the first on a free face, all below their threshold: the held-pressure
+    # cascade tears the chain at once, one generation tears only the channel the air reaches now
+    import scipy.sparse as sp
+    from adapters.failure import ChannelGraph
+    adj = sp.csr_matrix(np.array([[0, 1, 0, 0], [1, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0]], float))
+    g = ChannelGraph(adj, np.array([True, False, False, False]))
+    h = np.full(4, 1e-6)
+    p = np.full(4, -4e6)                      # threshold -3.2 / 1e-6 = -3.2 MPa
+    assert apply_failure(g, p, h, np.zeros(4, bool), 3.2, 0.0).tolist() == [True] * 4
+    one = apply_failure(g, p, h, np.zeros(4, bool), 3.2, 0.0, cascade=False)
+    assert one.tolist() == [True, False, False, False]
+    assert apply_failure(g, p, h, one, 3.2, 0.0, cascade=False).tolist() == [True, True, False, False]

@@ -69,7 +69,9 @@ def test_partitioned_approaches_monolithic_as_the_coupling_tolerance_shrinks(sce
     s_ref = ref[-1].state.stress(ref_mech.scene, ref_mech.scene.pulled_face)
     errors = []
     for tol in (1e3, 100.0, 0.1):
-        c = load_case("gs094", TINY + ["effects.failure=false", "coupling.rel_tol=1e-12", f"coupling.abs_tol={tol}"])
+        # volume_tol = 1: the volume-balance gate open, so that abs_tol alone decides when to stop
+        c = load_case("gs094", TINY + ["effects.failure=false", "coupling.rel_tol=1e-12", f"coupling.abs_tol={tol}",
+                                       "coupling.volume_tol=1"])
         mech = make_reference(c, ms)
         with make_flow_solver("scipy", ms.network, c["geometry"]["box"], "direct") as flow:
             loop = IncrementLoop(c, ms, mech, flow)
@@ -96,7 +98,10 @@ def test_yade_freefem_partitioned_approaches_monolithic_as_the_dem_step_shrinks(
         ref = f["stress"][:]
     err = []
     for steps in (250, 1000, 4000):
-        run_case(load_case("gs094", base + [f"mechanics.steps_per_increment={steps}", f"output.directory=s{steps}"]))
+        # the quasi-static limit is opened: this measures the dynamic error of too few steps, which the
+        # default limit (kinetic/elastic 1e-2) would refuse at 250 steps
+        run_case(load_case("gs094", base + [f"mechanics.steps_per_increment={steps}", f"output.directory=s{steps}",
+                                            "mechanics.ke_ratio_max=1"]))
         with h5py.File(tmp_results / f"s{steps}" / "gs094" / "history.h5") as f:
             err.append(np.abs(f["stress"][:] - ref).max() / np.abs(ref).max())
     assert err[2] < err[0]
@@ -139,8 +144,11 @@ def test_monolithic_tensile_run_tears_and_ends_with_every_increment_converged(tm
     assert s["end"].startswith("fractured") or s["end"] == "max_strain"
     # the mechanism regularisation stays a small force (stated: below 1e-3 of the largest force)
     assert s["regularisation_force_ratio_max"] < 1e-3
+    # every increment converged (each Newton pass below newton_max_iterations; a pass that is not raises, and
+    # the iterations recorded add up the passes of the resolved tear generations)
+    assert s["unconverged_increments"] == 0
     with h5py.File(tmp_results / "results" / "gs094" / "history.h5") as f:
-        assert np.all(f["iterations"][:] < case["coupling"]["newton_max_iterations"])
+        assert np.all(f["verified"][:] == 1) and np.all(f["volume_residual"][:] <= case["coupling"]["newton_tol"])
         p_mean, n_torn = f["p_mean"][:], f["n_torn"][:]
     assert np.all(np.diff(p_mean[n_torn == 0]) < 0)           # suction grows until the first tear
 
@@ -187,9 +195,11 @@ def test_make_compare_writes_its_figures_and_overlays(tmp_results):
         assert (out / name).is_file(), name
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="known defect: at dt = 2 s the partitioned IQN iterations settle on a far root "
-                   "(cluster pressure ~ -4 GPa, every channel squeezed shut); docs/coupling.md")
 def test_partitioned_finds_the_physical_root_with_large_increments(scene):
+    # at dt = 2 s the first iterates overshoot (H = -3.9 MPa at x = 0, +27 MPa at x = -3.9 MPa) and the
+    # secant once led IQN-ILS to a far root (~ -4 GPa, every channel squeezed shut); the per-cluster bracket
+    # of x - H(x) keeps it on the physical one: the monolithic answer to 1e-3 (the coupling tolerance,
+    # abs_tol = 1 Pa on ~80 kPa, is 1e-5; 1e-3 leaves room for the flow solvers' stop)
     case, ms = scene
     c = load_case("gs094", TINY + ["mechanics.strain_increment=2e-3", "effects.failure=false", "coupling.abs_tol=1",
                                    "coupling.rel_tol=1e-12"])
@@ -198,3 +208,21 @@ def test_partitioned_finds_the_physical_root_with_large_increments(scene):
     with make_flow_solver("scipy", ms.network, c["geometry"]["box"], "direct") as flow:
         res = IncrementLoop(c, ms, mech, flow).step(2.0)
     assert np.abs(res.p_mech - ref[0].p_mech).max() <= 1e-3 * np.abs(ref[0].p_mech).max()
+
+
+@pytest.mark.yade
+@pytest.mark.freefem
+def test_partitioned_yade_finds_the_physical_root_with_large_increments(scene):
+    # the same increment with YADE and FreeFEM: within 1% of the monolithic stress and cluster pressure
+    # (YADE's finite kinematics and the DEM's dynamic error are ~0.3-0.8% at this strain, docs/deformation.md)
+    from adapters.mechanics import make_mechanics_solver
+    case, ms = scene
+    c = load_case("gs094", TINY + ["mechanics.strain_increment=2e-3", "effects.failure=false", "coupling.abs_tol=1",
+                                   "coupling.rel_tol=1e-12", "mechanics.steps_per_increment=4000"])
+    ref, _ = monolithic_run(c, ms, n=1, dt=2.0)
+    with make_mechanics_solver(c, ms) as mech, make_flow_solver("freefem", ms.network, c["geometry"]["box"]) as flow:
+        res = IncrementLoop(c, ms, mech, flow).step(2.0)
+        sig, sig_ref = res.state.stress(mech.scene, 1), ref[0].state.stress(mech.scene, 1)
+    wet = ~res.torn & (res.p_mech != 0)
+    assert np.abs(res.p_mech[wet] - ref[0].p_mech[wet]).max() <= 1e-2 * np.abs(ref[0].p_mech).max()
+    assert sig == pytest.approx(sig_ref, rel=1e-2)

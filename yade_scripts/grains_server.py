@@ -246,8 +246,10 @@ class Scene:
                 e += 0.5 * fs * fs / self.ks[c]
         return e
 
-    def advance(self, p_rel, torn, n_steps, relax_dt, n_samples):
+    def advance(self, p_rel, torn, n_steps, relax_dt, n_samples, dt_step=0.0, settle_max=0, ke_tol=0.0):
         O = self.O
+        if dt_step > 0:
+            O.dt = float(dt_step)      # a shortened increment keeps its step count (masses stay as set up)
         self.apply_pressure(p_rel, torn.astype(bool))
         n_steps = int(n_steps)
         ke_max = 0.0
@@ -257,9 +259,36 @@ class Scene:
             if (s + 1) % every == 0:
                 ke_max = max(ke_max, self.kinetic())
         self.time += n_steps * O.dt
+        ke_end = self.kinetic()
+        settled = 0
+        if settle_max > 0 and ke_end > ke_tol * self.elastic():
+            ke_end, settled = self.settle(int(settle_max), ke_tol)
         if relax_dt > 0:
             self.relax(relax_dt)
-        return self.observe(ke_max)
+        out = self.observe(ke_max, ke_end)
+        out[6] = np.append(out[6], settled)
+        return out
+
+    def settle(self, settle_max, ke_tol):
+        """Hold the supports still and step on (no physical time passes) until the non-affine kinetic
+        energy is below ke_tol of the elastic energy, at most settle_max steps: the quasi-static state of
+        the increment's end position, reached by damping rather than by a longer increment."""
+        O, V3 = self.O, self.V3
+        moving = [i for i in range(self.N) if self.blocked[i].any() and np.any(self.vimp[i][self.blocked[i]] != 0)]
+        for i in moving:
+            O.bodies[self.clump[i]].state.vel = V3(*[0.0 if self.blocked[i][k] else float(O.bodies[self.clump[i]].state.vel[k])
+                                                     for k in range(3)])
+        done, check = 0, max(10, settle_max // 40)
+        ke = self.kinetic()
+        while done < settle_max and ke > ke_tol * self.elastic():
+            for _ in range(check):
+                O.step()
+            done += check
+            ke = self.kinetic()
+        for i in moving:
+            st = O.bodies[self.clump[i]].state
+            st.vel = V3(*[float(self.vimp[i][k]) if self.blocked[i][k] else float(st.vel[k]) for k in range(3)])
+        return ke, done
 
     def relax(self, dt):
         """Ludwik (n = 0) relaxation, exact for a fixed total displacement, of compressed contacts and
@@ -281,7 +310,7 @@ class Scene:
             de_new = float(relaxed_overlap(de, self.d0[c], self.kn[c], self.area[c], self.k_lud, self.m_lud, dt))
             ip.initD = float(ip.initD + (de - de_new))
 
-    def observe(self, ke_max):
+    def observe(self, ke_max, ke_end):
         O = self.O
         x = self.positions()
         a, b = self.pairs[:, 0], self.pairs[:, 1]
@@ -312,7 +341,7 @@ class Scene:
                 el += 0.5 * e_n * e_n / i.phys.kn
             if i.phys.ks > 0:
                 el += 0.5 * e_s * e_s / i.phys.ks
-        return [width, fn, fs, overlap, F, x, np.array([ke_max, el, self.time]), Fn + Fs, Fb]
+        return [width, fn, fs, overlap, F, x, np.array([ke_max, el, self.time, ke_end]), Fn + Fs, Fb]
 
     def save(self):
         self.O.saveTmp("increment")
@@ -353,7 +382,7 @@ def main():
                 send("ok", scene.setup(*arrs))
             elif word == "advance":
                 p, torn, ctrl = arrs
-                send("ok", scene.advance(p, torn, ctrl[0], ctrl[1], ctrl[2]))
+                send("ok", scene.advance(p, torn, *ctrl))
             elif word == "save":
                 scene.save()
                 send("ok")

@@ -60,6 +60,72 @@ class IncrementResult:
     residuals: list = field(default_factory=list)   # relative residual per iteration
     halvings: int = 0
     p_mech: np.ndarray | None = None   # (C,) relative pressure the mechanics carried [Pa]
+    volume_residual: float = 0.0       # largest cluster volume residual of the accepted iterate [-]
+    verified: bool = True              # the accepted iterate passed the update, volume and quasi-static tests
+
+
+class Bracket:
+    """Per-cluster bracket of the root of f(x) = x - H(x), a safeguard for the accelerator.
+
+    More suction closes the channels, and a smaller liquid volume raises the flow's pressure: H falls as
+    x rises, so f_j rises with x_j and has one physical root. Each evaluation narrows the bracket
+    (f_j > 0: the root lies below x_j; f_j < 0: above). It starts from hard bounds [p_a - P, p_a + P]
+    with P = gamma cos(Theta) / h_closed: no wet channel holds a deeper suction without cavitating (a
+    connected one would tear), and the same magnitude of over-pressure bounds the other side. A proposal
+    outside a bracket with both signs known is replaced by its regula-falsi point (Illinois-weighted,
+    bisection when it stalls at an end); beyond an end whose sign is known it is reflected to the right
+    side (capped at the bracket's midpoint); beyond a hard bound it goes halfway from the current iterate
+    to that bound. The quasi-Newton update keeps its speed inside, and can no longer wander to a far root
+    where every channel is squeezed shut, nor hand the DEM a GPa pressure that makes it explode.
+    """
+
+    def __init__(self, m: int, lo: float = -np.inf, hi: float = np.inf):
+        self.lo = np.full(m, float(lo))
+        self.hi = np.full(m, float(hi))
+        self.f_lo = np.full(m, np.nan)
+        self.f_hi = np.full(m, np.nan)
+        self.side = np.zeros(m, dtype=int)    # which end moved last (Illinois weighting)
+
+    def update(self, x: np.ndarray, f: np.ndarray) -> None:
+        for j in range(len(x)):
+            if f[j] > 0 and x[j] <= self.hi[j]:
+                self.hi[j], self.f_hi[j] = x[j], f[j]
+                if self.side[j] == 1 and np.isfinite(self.f_lo[j]):
+                    self.f_lo[j] *= 0.5
+                self.side[j] = 1
+            elif f[j] <= 0 and x[j] >= self.lo[j]:
+                self.lo[j], self.f_lo[j] = x[j], f[j]
+                if self.side[j] == -1 and np.isfinite(self.f_hi[j]):
+                    self.f_hi[j] *= 0.5
+                self.side[j] = -1
+
+    def safeguard(self, x: np.ndarray, x_cur: np.ndarray | None = None) -> np.ndarray:
+        x = np.array(x, dtype=float)
+        x_cur = x if x_cur is None else np.asarray(x_cur, float)
+        for j in range(len(x)):
+            lo, hi = self.lo[j], self.hi[j]
+            if lo < x[j] < hi:
+                continue
+            known_lo, known_hi = np.isfinite(self.f_lo[j]), np.isfinite(self.f_hi[j])
+            if known_lo and known_hi:
+                t = self.f_lo[j] / (self.f_lo[j] - self.f_hi[j])           # regula falsi, 0 < t < 1
+                t = t if 0.05 < t < 0.95 else 0.5
+                x[j] = lo + t * (hi - lo)
+                continue
+            mid = 0.5 * (lo + hi) if np.isfinite(lo) and np.isfinite(hi) else None
+            if x[j] <= lo:
+                if known_lo:            # the root lies above lo: reflect
+                    x[j] = lo + abs(lo - x[j]) + 1e-9 * max(abs(lo), 1.0)
+                    x[j] = min(x[j], mid) if mid is not None else x[j]
+                else:                   # a hard bound: halfway from where we are
+                    x[j] = 0.5 * (x_cur[j] + lo)
+            else:
+                if known_hi:            # the root lies below hi: reflect
+                    x[j] = hi - abs(x[j] - hi) - 1e-9 * max(abs(hi), 1.0)
+                    x[j] = max(x[j], mid) if mid is not None else x[j]
+                else:
+                    x[j] = 0.5 * (x_cur[j] + hi)
+        return x
 
 
 def crack_front(network, prob: FlowProblem) -> np.ndarray:
@@ -131,6 +197,10 @@ class IncrementLoop:
         # a cluster pressure beyond the bulk modulus is nonsense (local values in near-closed channels,
         # which the flow cannot feed, may legitimately be extreme: k ~ h^3)
         self.p_limit = case["material"]["K_l"]
+        self.K_l = case["material"]["K_l"]
+        self.failure = case["effects"]["failure"]
+        self.cascade_held = case["failure"]["cascade"] == "held_pressure"
+        self.ke_ratio_max = case["mechanics"]["ke_ratio_max"]
 
     def _init_flow(self, graph):
         ms, C = self.ms, self.C
@@ -235,6 +305,7 @@ class IncrementLoop:
         if self.flow is None:
             p_mech = self.mech_input(self.p_channel, self.torn)
             st = mech.advance(p_mech, self.torn, dt)
+            self._check_quasi_static(st, 0)
             self.width = st.width
             return IncrementResult(dt, st, self.p_channel.copy(), None, self.torn.copy(), 0, 1, [], p_mech=p_mech)
         mech.save()
@@ -243,20 +314,23 @@ class IncrementLoop:
         lab, m = self.clusters(w_start, torn)
         x = self.cluster_mean(self.p_channel, lab, m)
         self.acc.start_increment()
-        residuals = []
+        residuals, vol_residuals = [], []
         n_new = 0
         k = 0            # iterations of this round (a round ends when tears change the operator)
         total = 0
         first = True
+        bracket = self.bracket(m)
+        motion = None    # per cluster: the volume the walls swept in the round's first evaluation [m3]
         while True:
             if not first:
                 mech.restore()
             first = False
             p_mech = self.mech_input(self.expand(x, lab), torn)
             st = mech.advance(p_mech, torn, dt)
-            if st.kinetic_max > max(st.elastic, 1e-300):
+            if st.kinetic_state > max(st.elastic, 1e-300):
                 raise CouplingDiverged(f"the mechanics lost equilibrium (non-affine kinetic energy "
-                                       f"{st.kinetic_max:.3e} J > elastic {st.elastic:.3e} J)", n_new, "equilibrium")
+                                       f"{st.kinetic_state:.3e} J > elastic {st.elastic:.3e} J at the end of the "
+                                       f"increment)", n_new, "equilibrium")
             wdot = (st.width - w_start) / dt
             pc, p_nodal = self.flow_pressure(st.width, wdot, torn, dt)
             hx = self.cluster_mean(pc, lab, m)
@@ -265,35 +339,86 @@ class IncrementLoop:
             if len(hx) and np.abs(hx).max() > self.p_limit and k > 0:
                 raise CouplingDiverged(f"unphysical cluster pressure {np.abs(hx).max():.3e} Pa (> K_l)", n_new,
                                        "pressure")
-            x_new = self.acc.next(x, hx)
+            if motion is None:
+                motion = self.swept_volume(st.width, w_start, lab, m)
+            rho = self.volume_residual(x, hx, st.width, lab, m, motion)
+            bracket.update(x, x - hx)
+            x_new = bracket.safeguard(self.acc.next(x, hx), x)
             ok, rel, rms = converged(x, x_new if self.acc.name != "constant" else hx, self.cp["rel_tol"],
                                      self.cp["abs_tol"])
+            # the update alone is no proof: the first step of a round is a plain relaxation (its size says
+            # nothing), and the mechanics must have carried these very pressures with a volume balance
+            # that closes (verified), quasi-statically
+            verified = ok and k > 0 and (rho.max(initial=0.0) <= self.cp["volume_tol"])
             residuals.append(rel)
+            vol_residuals.append(float(rho.max(initial=0.0)))
             k += 1
             total += 1
-            if ok:
-                # the uniform part of the field is the converged cluster pressure; the flow gives the rest
-                pc = np.where(lab >= 0, pc - self.expand(hx, lab) + self.expand(x_new, lab), pc)
-                if self.graph is not None and self.case["effects"]["failure"]:
-                    new = apply_failure(self.graph, pc, 0.5 * st.width, torn, self.gamma, self.p_a)
+            if verified:
+                self._check_quasi_static(st, n_new)
+                # the mechanics carried x: its uniform part is the accepted cluster pressure, the flow's
+                # deviation from its cluster mean (for these very widths) is the rest
+                pc = np.where(lab >= 0, pc - self.expand(hx, lab) + self.expand(x, lab), pc)
+                if self.graph is not None and self.failure:
+                    new = apply_failure(self.graph, pc, 0.5 * st.width, torn, self.gamma, self.p_a,
+                                        cascade=self.cascade_held)
                     if (new & ~torn).any():
                         n_new += int((new & ~torn).sum())
                         torn = new
                         lab_new, m = self.clusters(st.width, torn)
                         x = self.cluster_mean(pc, lab_new, m)
                         lab = lab_new
-                        self.acc.start_increment()
+                        # the operator changed (other channels, other clusters): what the accelerator
+                        # learnt about the old one would mislead it
+                        self.acc.forget()
+                        bracket, motion = self.bracket(m), None
                         k = 0
                         continue
-                p_nodal = self._shift_nodal(p_nodal, lab, x_new - hx)
+                p_nodal = self._shift_nodal(p_nodal, lab, x - hx)
                 break
             if k >= self.cp["max_iterations"]:
                 raise CouplingDiverged(f"coupling did not converge in {k} iterations (last change "
-                                       f"{rel:.3e} relative, {rms:.3e} Pa RMS)", n_new)
+                                       f"{rel:.3e} relative, {rms:.3e} Pa RMS, volume residual "
+                                       f"{vol_residuals[-1]:.3e})", n_new)
             x = x_new
-        hx = pc
         self.torn = torn
         self.width = st.width
-        self.p_channel = hx
+        self.p_channel = pc
         self.p_nodal = p_nodal
-        return IncrementResult(dt, st, hx.copy(), p_nodal.copy(), torn.copy(), n_new, total, residuals, p_mech=p_mech)
+        return IncrementResult(dt, st, pc.copy(), p_nodal.copy(), torn.copy(), n_new, total, residuals, p_mech=p_mech,
+                               volume_residual=vol_residuals[-1])
+
+    def bracket(self, m: int) -> Bracket:
+        """A fresh per-cluster bracket within the admissible pressures p_a -+ gamma cos(Theta) / h_closed."""
+        P = self.gamma / max(self.h_closed, 1e-300)
+        return Bracket(m, self.p_a - P, self.p_a + P)
+
+    def swept_volume(self, width, w_start, lab, m) -> np.ndarray:
+        """Per cluster: M_j = sum A_c |w_c - w_c,start| [m3], the volume the channel walls swept."""
+        sel = lab >= 0
+        return np.bincount(lab[sel], weights=(self.area * np.abs(width - w_start))[sel], minlength=m)
+
+    def volume_residual(self, x, hx, width, lab, m, motion) -> np.ndarray:
+        """Per cluster: the liquid volume the flow and the mechanics disagree on, over the volume the
+        channel walls swept in the round's first evaluation [-].
+
+        For cluster j with liquid volume V_j = sum A_c w_c, the flow's answer H_j(x) differs from the
+        pressure x_j the mechanics carried by the compression K_l dV / V_j of a volume mismatch dV, so
+        dV_j = V_j |H_j - x_j| / K_l, set against the motion M_j of the first evaluation of the round
+        (the walls moving under the previous pressure: the scale of what the coupling has to balance;
+        taken once per round so that an iterate squeezing every channel shut cannot inflate it).
+        Dimensionless: 1e-3 means the partners disagree on 0.1% of the volume that moved.
+        """
+        if m == 0:
+            return np.zeros(0)
+        sel = lab >= 0
+        V = np.bincount(lab[sel], weights=(self.area * width)[sel], minlength=m)
+        dV = V * np.abs(hx - x) / self.K_l
+        return dV / (motion + 1e-12 * V + 1e-300)
+
+    def _check_quasi_static(self, st, n_new):
+        """An accepted increment must be quasi-static: the non-affine kinetic energy of the grains below
+        mechanics.ke_ratio_max of their elastic energy (else it is retried with a shorter increment)."""
+        if st.elastic > 0 and st.kinetic_state > self.ke_ratio_max * st.elastic:
+            raise CouplingDiverged(f"not quasi-static: kinetic/elastic energy {st.kinetic_state / st.elastic:.3e} > "
+                                   f"mechanics.ke_ratio_max = {self.ke_ratio_max:g}", n_new, "dynamic")

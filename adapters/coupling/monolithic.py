@@ -280,7 +280,8 @@ class MonolithicLoop(IncrementLoop):
             pc = self.P @ p
             pc[torn] = self.p_a
             if self.graph is not None and self.case["effects"]["failure"]:
-                new = apply_failure(self.graph, pc, 0.5 * w, torn, self.gamma, self.p_a)
+                new = apply_failure(self.graph, pc, 0.5 * w, torn, self.gamma, self.p_a,
+                                    cascade=self.case["failure"]["cascade"] == "held_pressure")
                 if (new & ~torn).any():
                     n_new += int((new & ~torn).sum())
                     torn = new
@@ -293,4 +294,7 @@ class MonolithicLoop(IncrementLoop):
         self.width = st.width
         self.p_channel = pc
         self.p_nodal = p
-        return IncrementResult(dt, st, pc.copy(), p.copy(), torn.copy(), n_new, total, errors, p_mech=p_mech)
+        # verified by construction: Newton stopped on the backward errors of both balances (the last one is
+        # reported where the partitioned loop reports its volume residual)
+        return IncrementResult(dt, st, pc.copy(), p.copy(), torn.copy(), n_new, total, errors, p_mech=p_mech,
+                               volume_residual=float(errors[-1]) if errors else 0.0)

@@ -70,7 +70,15 @@ class ScipyFlow(FlowSolver):
         d2 = 2.0 * A.diagonal()
         x = x0.copy()
         r = b - A @ x
-        z = M @ r
+        try:
+            z = M @ r        # the coarse LU is factorised on first use
+        except RuntimeError:
+            # a small liquid pocket left by tears whose compressibility term is below round-off of its
+            # conductance makes the Galerkin coarse matrix exactly singular: a pseudo-inverse coarse solve
+            # is as good a preconditioner there (the CG stop below is unchanged)
+            ml = pyamg.ruge_stuben_solver(A, max_coarse=500, coarse_solver="pinv", strength=("classical", {"theta": 0.5}))
+            M = ml.aspreconditioner(cycle="V")
+            z = M @ r
         pp = z.copy()
         rz = r @ z
         nb = np.linalg.norm(b)

@@ -26,10 +26,12 @@ def make_mechanics_solver(case, ms) -> MechanicsSolver:
         h_min = shear_h_min(case, ms)
         if m["grain_model"] == "bonded":
             from .bonded import BondedYadeMechanics
-            return BondedYadeMechanics(case, ms, dt_step, m["damping"], m["mass_factor"], h_min, m["sub_particles"])
+            return BondedYadeMechanics(case, ms, dt_step, m["damping"], m["mass_factor"], h_min, m["sub_particles"],
+                                       dt_inc=increment_time(case))
         from .yade import YadeMechanics
         return YadeMechanics(scene, case["material"], {"viscoplasticity": case["effects"]["viscoplasticity"]},
-                             dt_step, m["damping"], m["mass_factor"], h_min)
+                             dt_step, m["damping"], m["mass_factor"], h_min, dt_inc=increment_time(case),
+                             settle=(m["settle_steps"], 0.5 * m["ke_ratio_max"]))
     if m["solver"] == "reference":
         return make_reference(case, ms, scene)
     raise KeyError(m["solver"])

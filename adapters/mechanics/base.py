@@ -84,6 +84,12 @@ class MechState:
     elastic: float             # [J]
     time: float                # [s]
     contact_force_b: np.ndarray | None = None   # (C, 3) contact + shear force on grain b of each channel [N]
+    kinetic_end: float | None = None  # [J] fluctuating kinetic energy at the end of the increment (the state)
+
+    @property
+    def kinetic_state(self) -> float:
+        """Kinetic energy of the state the increment ends in [J] (the largest sample if not measured)."""
+        return self.kinetic_max if self.kinetic_end is None else self.kinetic_end
 
     def grain_stress(self, scene: MechScene, p_rel: np.ndarray) -> np.ndarray:
         """Love-Weber stress of each grain (N, 3, 3) [Pa] from the channel forces acting on it.

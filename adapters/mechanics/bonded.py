@@ -136,13 +136,13 @@ def build_units(case, ms, n_sub: int):
 class BondedYadeMechanics(YadeMechanics):
     name = "yade-bonded"
 
-    def __init__(self, case, ms, dt_step, damping, mass_factor, h_min, n_sub):
+    def __init__(self, case, ms, dt_step, damping, mass_factor, h_min, n_sub, dt_inc=None):
         scene, self.unit_grain, self.pair_channel, self.bonds, bond_k = build_units(case, ms, n_sub)
         self.channels_count = len(ms.channels.half_width)
         self.n_grains_ = ms.tess.n_grains
         self.nuclei = ms.tess.nuclei
         super().__init__(scene, case["material"], {"viscoplasticity": case["effects"]["viscoplasticity"]}, dt_step,
-                         damping, mass_factor, h_min, extra=(self.bonds, bond_k))
+                         damping, mass_factor, h_min, extra=(self.bonds, bond_k), dt_inc=dt_inc)
 
     def _per_channel(self, v, how="mean"):
         C = self.channels_count
@@ -159,7 +159,8 @@ class BondedYadeMechanics(YadeMechanics):
         self.last_units = st
         return MechState(self._per_channel(st.width), self._per_channel(st.normal_force, "sum"),
                          self._per_channel(st.shear_force, "sum"), self._per_channel(st.overlap, "max"),
-                         st.grain_force, st.positions, st.kinetic_max, st.elastic, st.time, st.contact_force_b)
+                         st.grain_force, st.positions, st.kinetic_max, st.elastic, st.time, st.contact_force_b,
+                         kinetic_end=st.kinetic_end)
 
     def grain_von_mises(self, st: MechState, p_rel) -> np.ndarray:
         """Volume-averaged Love-Weber stress of the sub-particles of each grain, then von Mises."""

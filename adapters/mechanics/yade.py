@@ -25,11 +25,17 @@ class YadeMechanics(MechanicsSolver):
     name = "yade"
 
     def __init__(self, scene: MechScene, material: dict, mech: dict, dt_step: float, damping: float,
-                 mass_factor: float, h_min: float, threads: int = 1, extra=()):
+                 mass_factor: float, h_min: float, threads: int = 1, extra=(), dt_inc: float | None = None,
+                 settle: tuple | None = None):
         if not YADE_LIB.is_dir() or shutil.which(YADE_PY) is None:
             raise SolverDied("YADE is not installed (Debian package yade): run `make setup`")
         self.scene = scene
         self.dt_step = dt_step
+        self.dt_inc = dt_inc        # None: every advance steps at dt_step (as many steps as its dt needs)
+        # settling: at most settle_steps extra steps with the supports held, until kinetic/elastic < settle_ke
+        self.settle_steps = float(settle[0]) if settle else 0.0
+        self.settle_ke = float(settle[1]) if settle else 0.0
+        self.last_settle_steps = 0
         self.viscoplastic = bool(mech.get("viscoplasticity", True))
         # one OpenMP thread: YADE's parallel loops busy-wait, and at these sizes threads only contend
         # with the flow solver and with other runs (measured: 1000 steps from 1.1 s to 23 s)
@@ -56,13 +62,19 @@ class YadeMechanics(MechanicsSolver):
         return arrs
 
     def advance(self, p_rel, torn, dt, relax=True) -> MechState:
-        n_steps = max(1, int(round(dt / self.dt_step)))
+        # a full increment is steps_per_increment DEM steps; a shortened one (halving) keeps that count
+        # with a shorter step, so that it is closer to static equilibrium, not further from it
+        n_steps = max(1, int(round((self.dt_inc or dt) / self.dt_step)))
+        step = dt / n_steps if self.dt_inc else self.dt_step
         relax_dt = dt if (relax and self.viscoplastic) else 0.0
         # the kinetic energy is sampled every ~100 DEM steps (each sample is a Python pass over the grains)
         out = self._call("advance", [np.asarray(p_rel, float), np.asarray(torn, bool),
-                                     np.array([n_steps, relax_dt, float(max(2, n_steps // 100))])])
+                                     np.array([n_steps, relax_dt, float(max(2, n_steps // 100)), step,
+                                               self.settle_steps, self.settle_ke])])
         width, fn, fs, overlap, F, x, misc, fc, self.last_bond_forces = out
-        st = MechState(width, fn, fs, overlap, F, x, float(misc[0]), float(misc[1]), float(misc[2]), fc)
+        st = MechState(width, fn, fs, overlap, F, x, float(misc[0]), float(misc[1]), float(misc[2]), fc,
+                       kinetic_end=float(misc[3]))
+        self.last_settle_steps = int(misc[4])
         for name in ("width", "grain_force"):
             if not np.all(np.isfinite(getattr(st, name))):
                 raise FloatingPointError(f"YADE returned non-finite {name}: the DEM step is unstable")

@@ -63,17 +63,16 @@ def run(ctx) -> dict:
             try:
                 res = loop.step(dt)
             except CouplingDiverged as exc:
-                # unstable crack growth ends the test: a cascade tearing a large part of the network in one
-                # increment, or the grains losing static equilibrium once tearing has begun and the stress
-                # is past its maximum (the quasi-static solution no longer exists)
-                big_cascade = exc.tears >= max(5, 0.1 * len(ms.channels.half_width))
-                # (the monolithic Newton failing there is the same loss: no static equilibrium was found)
+                # unstable crack growth ends the test: the grains losing static equilibrium once tearing has
+                # begun and the stress is past its maximum (the quasi-static solution no longer exists; the
+                # monolithic Newton failing there is the same loss). Tears counted inside the failed
+                # increment are never reported: they were not verified.
                 lost = ((exc.reason == "equilibrium" or monolithic) and loop.torn.any()
                         and hist.rows and hist.rows[-1]["stress"] < 0.8 * sigma_max)
-                if kind == "tensile" and sigma_max > 0 and (big_cascade or lost):
+                if kind == "tensile" and sigma_max > 0 and lost:
                     status = "fractured (unstable crack growth)"
-                    log.say(f"unstable crack growth at strain {strain:.4f} ({int(loop.torn.sum())} torn, "
-                            f"{exc.tears} more in the failed increment): {exc}; the run ends here")
+                    log.say(f"unstable crack growth at strain {strain:.4f} ({int(loop.torn.sum())} torn; "
+                            f"{exc.tears} more counted in the failed increment, not kept): {exc}; the run ends here")
                     unstable = exc.tears
                     break
                 raise
@@ -82,13 +81,14 @@ def run(ctx) -> dict:
             sigma = st.stress(scene, face)
             if mech.last_regularisation is not None:
                 reg.append(mech.last_regularisation)
-            ratio = st.kinetic_max / st.elastic if st.elastic > 0 else 0.0
+            ratio = st.kinetic_state / st.elastic if st.elastic > 0 else 0.0
             ke_ratio.append(ratio)
             pcm = _pc_max(graph, loop, case)
             hist.add(strain=strain, stress=sigma, p_mean=_mean(res.p_channel, ~res.torn), p_min=_min(res.p_channel, ~res.torn),
                      p_c_max=pcm, n_torn=int(res.torn.sum()), iterations=res.iterations, halvings=res.halvings,
                      kinetic=st.kinetic_max, elastic=st.elastic, stress_y=st.stress(scene, 3) if mech_cfg["bc_y_max"] != "free" else np.nan,
-                     residuals=res.residuals, max_overlap=float(st.overlap.max()) if len(st.overlap) else 0.0)
+                     residuals=res.residuals, max_overlap=float(st.overlap.max()) if len(st.overlap) else 0.0,
+                     volume_residual=res.volume_residual, verified=float(res.verified))
             tear_increment[res.torn & (tear_increment < 0)] = len(hist.rows) - 1
             vm_hist.append(mech.grain_von_mises(st, res.p_mech))
             torn_hist.append(res.torn.copy())
@@ -134,6 +134,9 @@ def run(ctx) -> dict:
         "end": status,
         "tears_in_unstable_increment": unstable,
         "dem_steps_per_increment": mech_cfg["steps_per_increment"],
+        "halvings": int(sum(r["halvings"] for r in hist.rows)),
+        "unconverged_increments": int(sum(1 for r in hist.rows if not r["verified"])),
+        "volume_residual_max": float(max((r["volume_residual"] for r in hist.rows), default=0.0)),
     }
     if kind == "suction":
         summary["imposed_pressure_Pa"] = imposed
