@@ -272,7 +272,8 @@ class Scene:
     def settle(self, settle_max, ke_tol):
         """Hold the supports still and step on (no physical time passes) until the non-affine kinetic
         energy is below ke_tol of the elastic energy, at most settle_max steps: the quasi-static state of
-        the increment's end position, reached by damping rather than by a longer increment."""
+        the increment's end position, reached by damping (Cundall's, and kinetic damping per block of
+        steps) rather than by a longer increment."""
         O, V3 = self.O, self.V3
         moving = [i for i in range(self.N) if self.blocked[i].any() and np.any(self.vimp[i][self.blocked[i]] != 0)]
         for i in moving:
@@ -281,6 +282,13 @@ class Scene:
         done, check = 0, max(10, settle_max // 40)
         ke = self.kinetic()
         while done < settle_max and ke > ke_tol * self.elastic():
+            # kinetic damping: start each block from rest, so a piece the tears have cut loose (a
+            # mechanism: no force, and Cundall damping acts on forces only) stops instead of drifting on;
+            # what the block then gains measures the unbalanced force that is left
+            for i, cid in enumerate(self.clump):
+                st = O.bodies[cid].state
+                st.vel = V3(*[float(st.vel[k]) if self.blocked[i][k] else 0.0 for k in range(3)])
+                st.angVel = V3(0, 0, 0)
             for _ in range(check):
                 O.step()
             done += check
