@@ -16,7 +16,7 @@ from .output import result_dir, write_json
 
 def main(overrides) -> int:
     from adapters.flow import make_flow_solver
-    from .scenes.permeability import face_mean_pressure, problem_of
+    from .scenes.permeability import carman_kozeny, face_mean_pressure, problem_of
     from .solidification import Microstructure, alloy_of
     from .solidification.channels import channel_widths
     from .solidification.microsegregation import build_table, state_at_solid_fraction
@@ -54,7 +54,7 @@ def main(overrides) -> int:
             p1 = face_mean_pressure(net, prob, p, jq)
             p0 = next(prob.bc_value[j] for j, t in enumerate(prob.bc_type) if t == "pressure")
             K = q * mat["mu_l"] * L / (p1 - p0)
-            row = {"gs": float(st.gs), "KSs2": float(K * ch.Ss ** 2), "carman_kozeny": float((1 - st.gs) ** 3 / 5),
+            row = {"gs": float(st.gs), "KSs2": float(K * ch.Ss ** 2), "carman_kozeny": float(carman_kozeny(st.gs)),
                    "permeability_m2": float(K), "max_pressure_drop_Pa": float(p.max() - p0)}
             row["ratio"] = row["KSs2"] / row["carman_kozeny"]
             rows.append(row)
@@ -73,7 +73,7 @@ def main(overrides) -> int:
     import matplotlib.pyplot as plt
     g = np.linspace(0.3, 0.99, 200)
     fig, ax = plt.subplots(figsize=(6, 4.5))
-    ax.semilogy(g, (1 - g) ** 3 / 5, "k-", label="Carman-Kozeny $(1-g_s)^3/5$")
+    ax.semilogy(g, carman_kozeny(g), "k-", label="Carman-Kozeny $(1-g_s)^3/5$")
     ax.semilogy([r["gs"] for r in rows], [r["KSs2"] for r in rows], "o", label=f"FFM ({f['solver']}), {geo['n_grains']} grains")
     ax.set_xlabel("solid fraction $g_s$")
     ax.set_ylabel(r"$\mathcal{K} S_s^2$")

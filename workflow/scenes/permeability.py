@@ -3,7 +3,7 @@
 Pressure p0 on one face, an imposed superficial velocity q through the opposite one (flow.flux_face),
 other faces closed; no compressibility, no solidification, no mechanics. Darcy:
     K = q mu L / (p1 - p0)            [m2],   p1 = width-weighted mean pressure on the flux face
-compared with Carman-Kozeny  K S_s^2 = (1 - g_s)^3 / 5.
+compared with Carman-Kozeny  K S_s^2 = (1 - g_s)^3 / 5  (:func:`carman_kozeny`, also used by Fig. 4).
 """
 from __future__ import annotations
 
@@ -14,6 +14,11 @@ from adapters.flow.base import edge_owner, wet_mask
 
 from ..config import FACES
 from ..output import box_axes, plot_network, write_network_xdmf
+
+
+def carman_kozeny(gs):
+    """Carman-Kozeny normalised permeability K S_s^2 = (1 - g_s)^3 / 5 [-] (paper eq. 7)."""
+    return (1 - np.asarray(gs, float)) ** 3 / 5
 
 
 def problem_of(case, ms) -> FlowProblem:
@@ -72,8 +77,8 @@ def run(ctx) -> dict:
     return {
         "permeability_m2": float(K),
         "KSs2": float(K * Ss ** 2),
-        "carman_kozeny": float((1 - gs) ** 3 / 5),
-        "KSs2_over_carman_kozeny": float(K * Ss ** 2 / ((1 - gs) ** 3 / 5)),
+        "carman_kozeny": float(carman_kozeny(gs)),
+        "KSs2_over_carman_kozeny": float(K * Ss ** 2 / carman_kozeny(gs)),
         "p0_Pa": float(p0),
         "p1_Pa": float(p1),
         "max_pressure_drop_Pa": float(np.max(p) - p0),
