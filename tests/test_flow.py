@@ -27,8 +27,14 @@ def solver_name(request):
 
 
 def solve(name, net, prob, box, linear="direct"):
+    return solve_with_flows(name, net, prob, box, linear)[0]
+
+
+def solve_with_flows(name, net, prob, box, linear="direct"):
+    """Pressure and the face outflows the solver computes itself (FreeFEM: inside the .edp)."""
     with make_flow_solver(name, net, box, linear, 1e-13) as s:
-        return s.solve(prob)
+        p = s.solve(prob)
+        return p, s.last_face_flows
 
 
 @pytest.mark.parametrize("linear", ["direct", "cg"])
@@ -38,11 +44,13 @@ def test_poiseuille_single_channel(solver_name, linear):
     net = strip(L, W, H=H)
     bct = ("pressure", "pressure", "closed", "closed", "closed", "closed")
     prob = problem(net, h, bct, (1000.0, 0.0, 0, 0, 0, 0))
-    p = solve(solver_name, net, prob, [L, W, H], linear)
+    p, own = solve_with_flows(solver_name, net, prob, [L, W, H], linear)
     Q = 2 * h ** 3 / (3 * MU) * W * 1000.0 / L
-    flows = face_flows(net, prob, p, [L, W, H])
-    assert flows[1] == pytest.approx(Q, rel=1e-9)
-    assert flows[0] == pytest.approx(-Q, rel=1e-9)
+    # the solver's own flux (FreeFEM's conductance, not Python's) and Python's post-processing
+    for flows in (own, face_flows(net, prob, p, [L, W, H])):
+        assert flows[1] == pytest.approx(Q, rel=1e-9)
+        assert flows[0] == pytest.approx(-Q, rel=1e-9)
+        assert flows[2:] == pytest.approx(np.zeros(4), abs=1e-12 * Q)
     assert p == pytest.approx(1000.0 * (1 - net.points[:, 0] / L), abs=1e-9 * 1000)
 
 
@@ -52,11 +60,14 @@ def test_imposed_flux_gives_the_poiseuille_pressure_drop(solver_name):
     net = strip(L, W, H=H)
     bct = ("flux", "pressure", "closed", "closed", "closed", "closed")
     prob = problem(net, h, bct, (u, 0.0, 0, 0, 0, 0))
-    p = solve(solver_name, net, prob, [L, W, H])
+    p, own = solve_with_flows(solver_name, net, prob, [L, W, H])
     k = 2 * h ** 3 / (3 * MU)
     dp = u * W * H * L / (k * W)
     assert p.max() == pytest.approx(dp, rel=1e-9)
     assert face_flows(net, prob, p, [L, W, H]).sum() == pytest.approx(0.0, abs=1e-9 * u * W * H)
+    # the solver's own face flows: u W H in through x = 0, out through x = L
+    assert own[0] == pytest.approx(-u * W * H, rel=1e-12)
+    assert own[1] == pytest.approx(u * W * H, rel=1e-9)
 
 
 def test_squeeze_film(solver_name):
@@ -67,10 +78,12 @@ def test_squeeze_film(solver_name):
     net = strip(L, W, nx=nx, ny=3, H=H)
     bct = ("pressure", "pressure", "closed", "closed", "closed", "closed")
     prob = problem(net, h, bct, source=wdot)
-    p = solve(solver_name, net, prob, [L, W, H])
+    p, own = solve_with_flows(solver_name, net, prob, [L, W, H])
     k = 2 * h ** 3 / (3 * MU)
     x = net.points[:, 0]
     exact = -wdot * x * (L - x) / (2 * k)
+    # the squeezed volume leaves through the two open ends, half each: -wdot L W / 2 per end (1e-9)
+    assert own[:2] == pytest.approx([-wdot * L * W / 2] * 2, rel=1e-9)
     assert p == pytest.approx(exact, abs=1e-9 * exact.max())
     area = net.tri_area()
     force = (p[net.triangles].mean(axis=1) * area).sum()
@@ -165,8 +178,11 @@ def test_freefem_agrees_with_scipy_on_a_random_network(voronoi, linear):
     prob.held = isolated_nodes(net, prob)
     box = [4e-4] * 3
     ref = solve("scipy", net, prob, box, "direct")
-    p = solve("freefem", net, prob, box, linear)
+    p, own = solve_with_flows("freefem", net, prob, box, linear)
     assert np.abs(p - ref).max() <= 1e-8 * np.abs(ref).max()
+    # FreeFEM's own face flows against Python's assembly (sources, compressibility, both face types)
+    flows = face_flows(net, prob, ref, box)
+    assert np.abs(own - flows).max() <= 1e-7 * np.abs(flows).max()
 
 
 def test_compressibility_closed_network_opened_uniformly(voronoi, solver_name):

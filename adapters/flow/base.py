@@ -56,7 +56,11 @@ class FlowProblem:
 
 
 class FlowSolver(Closable):
-    """Interface: ``solve(problem) -> nodal pressure``; ``close()`` ends any process it started."""
+    """Interface: ``solve(problem) -> nodal pressure``; ``close()`` ends any process it started.
+
+    After a solve, ``last_face_flows`` is the net outflow [m3/s] of each of the six faces computed by the
+    solver from its own assembly (FreeFEM inside the .edp), defined as in :func:`face_flows`.
+    """
 
     name = "abstract"
 

@@ -2,7 +2,9 @@
 
 The network is written once as a medit mesh; each solve sends one request of native-endian doubles
 over a named pipe (bfstream: a long count then the data for each array) and reads back the nodal
-pressure and a status word. The process is started by the constructor and stopped by ``close()``.
+pressure, a status word and the net outflow of each face [m3/s] that FreeFEM computes from its own
+assembly (``last_face_flows``; the same definition as :func:`adapters.flow.base.face_flows`, which
+uses Python's assembly). The process is started by the constructor and stopped by ``close()``.
 """
 from __future__ import annotations
 
@@ -71,12 +73,16 @@ class FreeFemFlow(FlowSolver):
         ])
         self.proc.write(msg)
         n = self.n_nodes
-        raw = self.proc.read(8 + 8 * n + 8 + 32)
+        raw = self.proc.read(8 + 8 * n + 8 + 32 + 8 + 48)
         cnt = struct.unpack_from("=q", raw, 0)[0]
         if cnt != n:
             raise SolverDied(f"FreeFEM returned {cnt} pressures for {n} nodes")
         p = np.frombuffer(raw, dtype=np.float64, count=n, offset=8).copy()
         status = np.frombuffer(raw, dtype=np.float64, count=4, offset=8 + 8 * n + 8)
+        off = 8 + 8 * n + 8 + 32
+        if struct.unpack_from("=q", raw, off)[0] != 6:
+            raise SolverDied("FreeFEM returned a malformed face-flow record")
+        self.last_face_flows = np.frombuffer(raw, dtype=np.float64, count=6, offset=off + 8).copy()   # [m3/s]
         self.last_iterations = int(status[1])
         self.last_times = (float(status[2]), float(status[3]))   # FreeFEM-side assembly, solve [s]
         if status[0] != 0:

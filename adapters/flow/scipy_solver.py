@@ -10,7 +10,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .base import FlowProblem, FlowSolver, inflow_vector, operator_parts
+from .base import FlowProblem, FlowSolver, face_flows, inflow_vector, operator_parts
 
 
 class ScipyFlow(FlowSolver):
@@ -44,6 +44,7 @@ class ScipyFlow(FlowSolver):
         Aff = A[free][:, free].tocsr()
         rhs = b[free] - A[free][:, held] @ value[held]
         if not free.any():
+            self._last = (problem, p.copy())
             return p
         if self.linear_solver == "direct":
             p[free] = spla.spsolve(Aff.tocsc(), rhs)
@@ -51,7 +52,14 @@ class ScipyFlow(FlowSolver):
             p[free] = self._pcg(Aff, rhs, problem.p_old[free])
         if not np.all(np.isfinite(p)):
             raise FloatingPointError("scipy flow: non-finite pressure")
+        self._last = (problem, p.copy())
         return p
+
+    @property
+    def last_face_flows(self) -> np.ndarray:
+        """Net outflow of each face [m3/s] of the last solve, from this solver's own assembly (base.py)."""
+        problem, p = self._last
+        return face_flows(self.network, problem, p, self.box)
 
     def _pcg(self, A, b, x0):
         """CG preconditioned by classical (Ruge-Stuben, theta = 0.5) AMG, stopped on a backward-error measure.
