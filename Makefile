@@ -5,6 +5,7 @@
 #   make fig4                                     Fig. 4: K Ss^2 against gs with Carman-Kozeny
 #   make fig8                                     Fig. 8: sigma_max against gs (coupled runs, minutes)
 #   make compare CASE=gs094                       partitioned against the monolithic reference -> results/<CASE>/compare/
+#   make mutate                                   mutation testing of the physics modules -> results/mutate/ (not CI)
 SHELL := /bin/bash
 PYTHON ?= python3
 VENV := .venv
@@ -14,7 +15,7 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 CASE ?= smoke
 SET ?=
 
-.PHONY: setup system venv case check test test-slow bench fig4 fig8 compare clean
+.PHONY: setup system venv case check test test-slow bench fig4 fig8 compare mutate clean
 
 setup: system venv
 
@@ -56,6 +57,13 @@ fig8: setup
 
 compare: setup
 	$(PY) -m workflow compare $(CASE) $(if $(strip $(SET)),--set $(SET))
+
+$(VENV)/.mutate: pyproject.toml | $(VENV)/.installed
+	$(PY) -m pip install -q -e '.[test,mutate]'
+	touch $@
+
+mutate: setup $(VENV)/.mutate
+	$(PY) tools/mutate.py
 
 clean:
 	rm -rf results .pytest_cache
