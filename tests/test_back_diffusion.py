@@ -97,17 +97,18 @@ def reference_fraction(alloy, H, D_s, rate, C_l, N=31, eps=1e-6):
     return sol.y[-1]
 
 
-@pytest.mark.parametrize("H", [3e-5, 5e-5])
-def test_back_diffusion_against_an_independent_solution(alloy, H):
-    # Fourier numbers D t_f / H^2 = 0.012 and 0.004 (t_f = 105 s to the eutectic at 1 K/s): the solid
-    # fraction at the eutectic is 0.994 / 0.981 here, Scheil 0.966. The reference is converged to 4e-8
-    # (N = 31 against N = 61 and eps = 1e-7). The module at 400 steps is within 3.1e-4 / 2.6e-4 of it
-    # over the whole path (1600 steps: 9.7e-5 / 8.6e-5, first order); tolerance 1e-3 at 400 steps.
-    # A coefficient 9 D_s/H^2 -> D_s/H^2 is off by 2.0e-2 / 1.2e-2, 12x the tolerance.
-    T, fs = solidify_pyramid(alloy, H, D_S, RATE, 400)
-    ref = reference_fraction(alloy, H, D_S, RATE, alloy.C_l(T[1:]))
+@pytest.mark.parametrize("H, rate", [(3e-5, 1.0), (5e-5, 1.0), (2e-5, 4.0)])
+def test_back_diffusion_against_an_independent_solution(alloy, H, rate):
+    # Fourier numbers D t_f / H^2 = 0.012, 0.004, 0.007 (t_f = 105 s / rate to the eutectic): the solid
+    # fraction at the eutectic is 0.994 / 0.981 / 0.986 here, Scheil 0.966. The reference is converged
+    # to 4e-8 (N = 31 against N = 61 and eps = 1e-7). The module at 400 steps is within 3.1e-4 /
+    # 2.6e-4 / 2.8e-4 of it over the whole path (1600 steps: 9.7e-5 / 8.6e-5 / 9.1e-5, first order);
+    # tolerances 1e-3 at 400 steps and 2e-4 at 1600. The coefficient 9 D_s/H^2 -> D_s/H^2 is off by
+    # 2.0e-2 / 1.2e-2, 12x the first tolerance; 10 D_s/H^2 by 1.3e-3 at 1600 steps (6x the second).
+    T, fs = solidify_pyramid(alloy, H, D_S, rate, 400)
+    ref = reference_fraction(alloy, H, D_S, rate, alloy.C_l(T[1:]))
     assert np.abs(fs[1:] - ref).max() < 1e-3
     assert fs[-1] == pytest.approx(ref[-1], abs=5e-4)
-    T, fs = solidify_pyramid(alloy, H, D_S, RATE, 1600)
-    ref = reference_fraction(alloy, H, D_S, RATE, alloy.C_l(T[1:]))
+    T, fs = solidify_pyramid(alloy, H, D_S, rate, 1600)
+    ref = reference_fraction(alloy, H, D_S, rate, alloy.C_l(T[1:]))
     assert np.abs(fs[1:] - ref).max() < 2e-4                       # it converges to the reference
