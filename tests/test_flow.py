@@ -48,8 +48,8 @@ def test_poiseuille_single_channel(solver_name, linear):
     Q = 2 * h ** 3 / (3 * MU) * W * 1000.0 / L
     # the solver's own flux (FreeFEM's conductance, not Python's) and Python's post-processing
     for flows in (own, face_flows(net, prob, p, [L, W, H])):
-        assert flows[1] == pytest.approx(Q, rel=1e-9)
-        assert flows[0] == pytest.approx(-Q, rel=1e-9)
+        assert flows[1] == pytest.approx(Q, rel=1e-9, abs=0)
+        assert flows[0] == pytest.approx(-Q, rel=1e-9, abs=0)
         assert flows[2:] == pytest.approx(np.zeros(4), abs=1e-12 * Q)
     assert p == pytest.approx(1000.0 * (1 - net.points[:, 0] / L), abs=1e-9 * 1000)
 
@@ -66,8 +66,8 @@ def test_imposed_flux_gives_the_poiseuille_pressure_drop(solver_name):
     assert p.max() == pytest.approx(dp, rel=1e-9)
     assert face_flows(net, prob, p, [L, W, H]).sum() == pytest.approx(0.0, abs=1e-9 * u * W * H)
     # the solver's own face flows: u W H in through x = 0, out through x = L
-    assert own[0] == pytest.approx(-u * W * H, rel=1e-12)
-    assert own[1] == pytest.approx(u * W * H, rel=1e-9)
+    assert own[0] == pytest.approx(-u * W * H, rel=1e-12, abs=0)
+    assert own[1] == pytest.approx(u * W * H, rel=1e-9, abs=0)
 
 
 def test_squeeze_film(solver_name):
@@ -83,7 +83,7 @@ def test_squeeze_film(solver_name):
     x = net.points[:, 0]
     exact = -wdot * x * (L - x) / (2 * k)
     # the squeezed volume leaves through the two open ends, half each: -wdot L W / 2 per end (1e-9)
-    assert own[:2] == pytest.approx([-wdot * L * W / 2] * 2, rel=1e-9)
+    assert own[:2] == pytest.approx([-wdot * L * W / 2] * 2, rel=1e-9, abs=0)
     assert p == pytest.approx(exact, abs=1e-9 * exact.max())
     area = net.tri_area()
     force = (p[net.triangles].mean(axis=1) * area).sum()
@@ -151,7 +151,7 @@ def test_triple_line_conserves_mass(solver_name):
     r = K @ p                                   # reaction = inflow into the network at held nodes
     Q = np.array([r[e].sum() for e in ends])
     exact = k * W * (np.asarray(ps) - pj) / Ls
-    assert Q == pytest.approx(exact, rel=1e-9)
+    assert Q == pytest.approx(exact, rel=1e-9, abs=0)
     assert abs(Q.sum()) < 1e-9 * np.abs(Q).max()
 
 
@@ -206,7 +206,7 @@ def test_compressibility_closed_network_opened_uniformly(voronoi, solver_name):
     p = solve(solver_name, net, prob, box)
     area = net.tri_area()
     m = np.bincount(net.triangles.ravel(), weights=np.repeat(2 * hv * area / 3, 3), minlength=net.n_nodes)
-    assert (m * p).sum() == pytest.approx(-dt * KL * wdot * area.sum(), rel=1e-9)
+    assert (m * p).sum() == pytest.approx(-dt * KL * wdot * area.sum(), rel=1e-8, abs=0)   # measured 2.2e-9 (round-off, as above)
 
 
 def test_channel_flow_of_a_single_strip_is_its_poiseuille_flux():
@@ -217,4 +217,4 @@ def test_channel_flow_of_a_single_strip_is_its_poiseuille_flux():
     prob = problem(net, h, ("pressure", "pressure", "closed", "closed", "closed", "closed"), (1000.0, 0.0, 0, 0, 0, 0))
     p = solve("scipy", net, prob, [L, W, H])
     Q = 2 * h ** 3 / (3 * MU) * W * 1000.0 / L
-    assert channel_fluxes(net, prob, p, 1)[0] == pytest.approx(Q * L / np.sqrt(L * W), rel=1e-9)
+    assert channel_fluxes(net, prob, p, 1)[0] == pytest.approx(Q * L / np.sqrt(L * W), rel=1e-9, abs=0)

@@ -93,8 +93,8 @@ def test_two_grains_pulled_together_overlap_p_A_over_kn_exactly():
     mech = ReferenceMechanics(sc, MAT, 1e-7, regularisation=1e-12, viscoplastic=False)
     p = -1e6
     st = mech.advance(np.array([p]), np.array([False]), 0.05)
-    assert st.overlap[0] == pytest.approx(-p * 1e-8 / (E * 1e-8 / 1e-4), rel=1e-9)
-    assert st.width[0] == 0.0 and st.normal_force[0] == pytest.approx(-p * 1e-8, rel=1e-9)
+    assert st.overlap[0] == pytest.approx(-p * 1e-8 / (E * 1e-8 / 1e-4), rel=1e-9, abs=0)
+    assert st.width[0] == 0.0 and st.normal_force[0] == pytest.approx(-p * 1e-8, rel=1e-9, abs=0)
 
 
 def test_contact_creeps_at_ludwik_rate():

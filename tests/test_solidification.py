@@ -24,7 +24,7 @@ def alloy():
 
 def test_grain_volumes_sum_to_the_box(tess):
     # Pyramids tile each cell exactly: the sum is the box volume to round-off.
-    assert tess.grain_volume.sum() == pytest.approx(np.prod(BOX), rel=1e-12)
+    assert tess.grain_volume.sum() == pytest.approx(np.prod(BOX), rel=1e-12, abs=0)
     assert np.all(tess.grain_volume > 0)
 
 
@@ -44,7 +44,7 @@ def test_cells_match_an_independent_halfspace_construction(tess):
             hs.append(np.r_[-e, 0.0])
             hs.append(np.r_[e, -BOX[ax]])
         vol = ConvexHull(HalfspaceIntersection(np.asarray(hs), x[i]).intersections).volume
-        assert tess.grain_volume[i] == pytest.approx(vol, rel=1e-9)
+        assert tess.grain_volume[i] == pytest.approx(vol, rel=1e-9, abs=0)
 
 
 def test_every_interior_facet_has_two_grains_and_neighbours_are_mutual(tess):
@@ -126,8 +126,8 @@ def test_target_solid_fraction_and_liquid_volume_conservation(gs):
     V = np.prod(BOX)
     t = ms.tess
     liquid = (2 * ch.half_width * t.facet_area[ch.facet]).sum() + (ch.wall_film * t.facet_area[ch.wall_facet]).sum()
-    assert liquid == pytest.approx(ch.liquid_volume, rel=1e-12)
-    assert ch.liquid_volume == pytest.approx((1 - gs) * V, rel=1e-9)
+    assert liquid == pytest.approx(ch.liquid_volume, rel=1e-12, abs=0)
+    assert ch.liquid_volume == pytest.approx((1 - gs) * V, rel=1e-9, abs=0)
     assert ch.Ss == pytest.approx(2 * t.facet_area[t.interior].sum() / V)
     assert ms.solid.eutectic == (gs == 0.985)     # Al-2Cu: g_s at T_eut is ~0.98 with back-diffusion
 
@@ -140,4 +140,4 @@ def test_channel_width_formula():
     f = ch.facet[0]
     both = p.facet == f
     assert both.sum() == 2
-    assert 2 * ch.half_width[0] == pytest.approx((p.volume[both] * (1 - fs[both])).sum() / t.facet_area[f])
+    assert 2 * ch.half_width[0] == pytest.approx((p.volume[both] * (1 - fs[both])).sum() / t.facet_area[f], rel=1e-12, abs=0)
