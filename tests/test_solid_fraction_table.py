@@ -85,3 +85,12 @@ def test_build_table_limits_ignore_the_diffusivity(alloy, model, limit):
     assert tab.fs.shape == (4, 401)
     for row in tab.fs:
         assert np.abs(row - limit(alloy, tab.T)).max() < 2e-6
+
+
+def test_limits_outside_the_solidification_range(alloy):
+    # above the liquidus no solid; below the liquidus end (C_l = C_eut) the Scheil fraction stays at its
+    # eutectic value (T_m + m_l C_eut = 820.95 K, 0.25 K below the T_eut key)
+    T = np.array([alloy.T_liq + 5.0, alloy.T_eut - 10.0, alloy.T_eut - 20.0])
+    assert scheil(alloy, T)[0] == 0.0 and lever(alloy, T)[0] == 0.0
+    assert scheil(alloy, T)[2] == scheil(alloy, T)[1] == pytest.approx(
+        1 - (alloy.C_eut / alloy.C0) ** (1 / (alloy.k - 1)), rel=1e-12)
