@@ -117,3 +117,31 @@ def test_convergence_measures():
     small = np.array([0.003, 0.004])
     assert converged(np.zeros(2), small, 0.5, 1e-9)[1] == pytest.approx(1.0, rel=1e-15)   # relative to |H(x)| < 1
     assert converged(np.zeros(1), np.array([2.0]), 0.5, 1.0)[2] == pytest.approx(2.0, rel=1e-15)
+
+
+def test_iqn_with_one_column_is_the_secant_step_and_a_repeated_iterate_falls_back_to_relaxation():
+    a, b = -3.0, 0.02
+    acc = make_accelerator("iqn-ils", 0.5)
+    acc.start_increment()
+    x0 = np.array([0.0])
+    x1 = acc.next(x0, a * x0 + b)
+    x2 = acc.next(x1, a * x1 + b)                               # one column: the secant through x0, x1
+    assert x2 == pytest.approx([b / (1 - a)], rel=1e-12)
+    acc.start_increment()
+    acc.forget()
+    x = np.array([0.3])
+    acc.next(x, a * x + b)
+    # the same iterate again: its difference column is zero and is filtered out
+    assert acc.next(x, a * x + b) == pytest.approx(x + 0.5 * (a * x + b - x), rel=1e-15)
+
+
+def test_iqn_keeps_the_eight_most_recent_increments_by_default():
+    H, _ = _affine(2, 3)
+    acc = make_accelerator("iqn-ils", 0.1)
+    for _ in range(10):
+        acc.start_increment()
+        x = np.zeros(2)
+        for _ in range(2):
+            x = acc.next(x, H(x))
+    acc.start_increment()
+    assert len(acc.old_V) == 8

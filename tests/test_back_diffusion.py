@@ -112,3 +112,14 @@ def test_back_diffusion_against_an_independent_solution(alloy, H, rate):
     T, fs = solidify_pyramid(alloy, H, D_S, rate, 1600)
     ref = reference_fraction(alloy, H, D_S, rate, alloy.C_l(T[1:]))
     assert np.abs(fs[1:] - ref).max() < 2e-4                       # it converges to the reference
+
+
+def test_two_shell_step_written_out():
+    # backward Euler on two shells [0, 0.1], [0.1, 0.3], front at 0.3 held at C* = 1: conductances
+    # v^(4/3) / distance at the shared edge (centres 0.05, 0.2) and at the front (half a shell away)
+    vol, c, a = np.array([0.1, 0.2]), np.array([0.2, 0.5]), 0.01
+    g01 = 0.1 ** (4 / 3) / (0.2 - 0.05)
+    gf = 0.3 ** (4 / 3) / (0.3 - 0.2)
+    M = np.array([[0.1 + a * g01, -a * g01], [-a * g01, 0.2 + a * g01 + a * gf]])
+    expected = np.linalg.solve(M, [0.1 * 0.2, 0.2 * 0.5 + a * gf * 1.0])
+    assert _diffuse(vol, c, 0.3, a, 1.0) == pytest.approx(expected, rel=1e-13)

@@ -94,3 +94,9 @@ def test_limits_outside_the_solidification_range(alloy):
     assert scheil(alloy, T)[0] == 0.0 and lever(alloy, T)[0] == 0.0
     assert scheil(alloy, T)[2] == scheil(alloy, T)[1] == pytest.approx(
         1 - (alloy.C_eut / alloy.C0) ** (1 / (alloy.k - 1)), rel=1e-12)
+
+
+def test_build_table_keeps_heights_that_differ_by_less_than_a_factor_two(alloy):
+    tab = build_table(alloy, np.array([2e-5, 3e-5]), "back_diffusion", 1e-13, 1.0, 60, 2)
+    assert tab.heights == pytest.approx([2e-5, 3e-5], rel=1e-12)
+    assert tab.fs[0, -1] > tab.fs[1, -1] + 1e-3            # the smaller pyramid back-diffuses more
