@@ -40,7 +40,7 @@ def collect():
     os.chdir(ROOT)
     from mutmut.configuration import config
     from mutmut.mutation.diff_apply import get_diff_for_mutant
-    from mutmut.models.source_file_mutation_data import SourceFileMutationData
+    from mutmut.mutation.data import SourceFileMutationData
     from mutmut.stats import status_by_exit_code
     from mutmut.utils.file_utils import walk_mutatable_files
     config()
