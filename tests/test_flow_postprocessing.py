@@ -139,6 +139,8 @@ def test_floating_wet_clusters_and_untouched_nodes_are_held():
     own1 = np.zeros(net.n_nodes, dtype=bool)
     own1[list(nodes[1] - nodes[0])] = True
     assert np.array_equal(isolated_nodes(net, problem(net, h1, bct, inv_dt=1e-3, h_closed=1e-9)), own1)
+    # h = 0 is dry even with h_closed = 0 (the default): wet means h > h_closed
+    assert np.array_equal(isolated_nodes(net, problem(net, h1, bct, inv_dt=1e-3)), own1)
 
 
 def test_network_boundary_edges_and_face_nodes_match_the_voronoi_polygons():
