@@ -27,8 +27,14 @@ def solver_name(request):
 
 
 def solve(name, net, prob, box, linear="direct"):
+    return solve_with_flows(name, net, prob, box, linear)[0]
+
+
+def solve_with_flows(name, net, prob, box, linear="direct"):
+    """Pressure and the face outflows the solver computes itself (FreeFEM: inside the .edp)."""
     with make_flow_solver(name, net, box, linear, 1e-13) as s:
-        return s.solve(prob)
+        p = s.solve(prob)
+        return p, s.last_face_flows
 
 
 @pytest.mark.parametrize("linear", ["direct", "cg"])
@@ -38,11 +44,13 @@ def test_poiseuille_single_channel(solver_name, linear):
     net = strip(L, W, H=H)
     bct = ("pressure", "pressure", "closed", "closed", "closed", "closed")
     prob = problem(net, h, bct, (1000.0, 0.0, 0, 0, 0, 0))
-    p = solve(solver_name, net, prob, [L, W, H], linear)
+    p, own = solve_with_flows(solver_name, net, prob, [L, W, H], linear)
     Q = 2 * h ** 3 / (3 * MU) * W * 1000.0 / L
-    flows = face_flows(net, prob, p, [L, W, H])
-    assert flows[1] == pytest.approx(Q, rel=1e-9)
-    assert flows[0] == pytest.approx(-Q, rel=1e-9)
+    # the solver's own flux (FreeFEM's conductance, not Python's) and Python's post-processing
+    for flows in (own, face_flows(net, prob, p, [L, W, H])):
+        assert flows[1] == pytest.approx(Q, rel=1e-9, abs=0)
+        assert flows[0] == pytest.approx(-Q, rel=1e-9, abs=0)
+        assert flows[2:] == pytest.approx(np.zeros(4), abs=1e-12 * Q)
     assert p == pytest.approx(1000.0 * (1 - net.points[:, 0] / L), abs=1e-9 * 1000)
 
 
@@ -52,11 +60,14 @@ def test_imposed_flux_gives_the_poiseuille_pressure_drop(solver_name):
     net = strip(L, W, H=H)
     bct = ("flux", "pressure", "closed", "closed", "closed", "closed")
     prob = problem(net, h, bct, (u, 0.0, 0, 0, 0, 0))
-    p = solve(solver_name, net, prob, [L, W, H])
+    p, own = solve_with_flows(solver_name, net, prob, [L, W, H])
     k = 2 * h ** 3 / (3 * MU)
     dp = u * W * H * L / (k * W)
     assert p.max() == pytest.approx(dp, rel=1e-9)
     assert face_flows(net, prob, p, [L, W, H]).sum() == pytest.approx(0.0, abs=1e-9 * u * W * H)
+    # the solver's own face flows: u W H in through x = 0, out through x = L
+    assert own[0] == pytest.approx(-u * W * H, rel=1e-12, abs=0)
+    assert own[1] == pytest.approx(u * W * H, rel=1e-9, abs=0)
 
 
 def test_squeeze_film(solver_name):
@@ -67,10 +78,12 @@ def test_squeeze_film(solver_name):
     net = strip(L, W, nx=nx, ny=3, H=H)
     bct = ("pressure", "pressure", "closed", "closed", "closed", "closed")
     prob = problem(net, h, bct, source=wdot)
-    p = solve(solver_name, net, prob, [L, W, H])
+    p, own = solve_with_flows(solver_name, net, prob, [L, W, H])
     k = 2 * h ** 3 / (3 * MU)
     x = net.points[:, 0]
     exact = -wdot * x * (L - x) / (2 * k)
+    # the squeezed volume leaves through the two open ends, half each: -wdot L W / 2 per end (1e-9)
+    assert own[:2] == pytest.approx([-wdot * L * W / 2] * 2, rel=1e-9, abs=0)
     assert p == pytest.approx(exact, abs=1e-9 * exact.max())
     area = net.tri_area()
     force = (p[net.triangles].mean(axis=1) * area).sum()
@@ -138,7 +151,7 @@ def test_triple_line_conserves_mass(solver_name):
     r = K @ p                                   # reaction = inflow into the network at held nodes
     Q = np.array([r[e].sum() for e in ends])
     exact = k * W * (np.asarray(ps) - pj) / Ls
-    assert Q == pytest.approx(exact, rel=1e-9)
+    assert Q == pytest.approx(exact, rel=1e-9, abs=0)
     assert abs(Q.sum()) < 1e-9 * np.abs(Q).max()
 
 
@@ -165,8 +178,11 @@ def test_freefem_agrees_with_scipy_on_a_random_network(voronoi, linear):
     prob.held = isolated_nodes(net, prob)
     box = [4e-4] * 3
     ref = solve("scipy", net, prob, box, "direct")
-    p = solve("freefem", net, prob, box, linear)
+    p, own = solve_with_flows("freefem", net, prob, box, linear)
     assert np.abs(p - ref).max() <= 1e-8 * np.abs(ref).max()
+    # FreeFEM's own face flows against Python's assembly (sources, compressibility, both face types)
+    flows = face_flows(net, prob, ref, box)
+    assert np.abs(own - flows).max() <= 1e-7 * np.abs(flows).max()
 
 
 def test_compressibility_closed_network_opened_uniformly(voronoi, solver_name):
@@ -190,7 +206,7 @@ def test_compressibility_closed_network_opened_uniformly(voronoi, solver_name):
     p = solve(solver_name, net, prob, box)
     area = net.tri_area()
     m = np.bincount(net.triangles.ravel(), weights=np.repeat(2 * hv * area / 3, 3), minlength=net.n_nodes)
-    assert (m * p).sum() == pytest.approx(-dt * KL * wdot * area.sum(), rel=1e-9)
+    assert (m * p).sum() == pytest.approx(-dt * KL * wdot * area.sum(), rel=1e-8, abs=0)   # measured 2.2e-9 (round-off, as above)
 
 
 def test_channel_flow_of_a_single_strip_is_its_poiseuille_flux():
@@ -201,4 +217,4 @@ def test_channel_flow_of_a_single_strip_is_its_poiseuille_flux():
     prob = problem(net, h, ("pressure", "pressure", "closed", "closed", "closed", "closed"), (1000.0, 0.0, 0, 0, 0, 0))
     p = solve("scipy", net, prob, [L, W, H])
     Q = 2 * h ** 3 / (3 * MU) * W * 1000.0 / L
-    assert channel_fluxes(net, prob, p, 1)[0] == pytest.approx(Q * L / np.sqrt(L * W), rel=1e-9)
+    assert channel_fluxes(net, prob, p, 1)[0] == pytest.approx(Q * L / np.sqrt(L * W), rel=1e-9, abs=0)
