@@ -6,6 +6,8 @@ flow:      per solve at N = 1000 and 8000 grains (the paper's 100 um grains), wa
 mechanics: ms per DEM step and s per 1e-4 strain at N = 100, 500, 1000 (lumped model), cost exponent.
 coupling:  wall time and iterations of the gs094 scene to a strain of 0.005 with each accelerator.
 accuracy:  what accuracy costs: the same run with finer DEM steps and tighter coupling tolerances.
+mesh:      the flow mesh (benchmarks/mesh.py): nodes, build and solve time per refinement, convergence of
+           the permeability and of one coupled increment, Richardson estimates and the fan mesh's error.
 """
 from __future__ import annotations
 
@@ -171,14 +173,18 @@ def table(rows):
 
 
 def main(argv):
-    which = argv or ["flow", "mechanics", "coupling", "accuracy"]
+    from .mesh import bench_mesh
+    which = argv or ["flow", "mechanics", "coupling", "accuracy", "mesh"]
     OUT.mkdir(parents=True, exist_ok=True)
     report = [f"# Benchmarks ({time.strftime('%Y-%m-%d %H:%M')}, {__import__('os').cpu_count()} cores)"]
     for name in which:
         rows = {"flow": bench_flow, "mechanics": bench_mechanics, "coupling": bench_coupling,
-                "accuracy": bench_accuracy}[name]()
+                "accuracy": bench_accuracy, "mesh": bench_mesh}[name]()
         (OUT / f"{name}.json").write_text(json.dumps(rows, indent=2))
-        report += [f"\n## {name}\n", table(rows)]
+        if isinstance(rows, dict):     # a benchmark with several tables
+            report += [f"\n## {name}\n"] + [f"\n### {sub}\n\n{table(r)}" for sub, r in rows.items()]
+        else:
+            report += [f"\n## {name}\n", table(rows)]
     (OUT / "README.md").write_text("\n".join(report) + "\n")
     print("\n".join(report))
     return 0

@@ -21,7 +21,7 @@ def main(overrides) -> int:
     from .solidification.channels import channel_widths
     from .solidification.microsegregation import build_table, state_at_solid_fraction
     from .solidification.tessellation import pyramids, random_nuclei, tessellate
-    from .solidification.channels import build_network
+    from .solidification import channel_network
     from .config import FACES
 
     overrides = [o for item in overrides for o in item.split()]
@@ -46,7 +46,7 @@ def main(overrides) -> int:
             st = state_at_solid_fraction(table, pyr.height, pyr.volume, float(np.prod(box)), gs, mat["T_eut"])
             ch = channel_widths(tess, pyr, st.pyramid_fs)
             if net is None:
-                net = build_network(tess, ch.facet)
+                net = channel_network(tess, ch.facet, f["mesh_size"])
                 solver = make_flow_solver(f["solver"], net, box, f["linear_solver"], f["rtol"])
             ms = Microstructure(tess, pyr, st, ch, net, 0.0)
             prob = problem_of(case, ms)

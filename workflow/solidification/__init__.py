@@ -47,6 +47,15 @@ def alloy_of(material: dict) -> Alloy:
                  material["C_eut"])
 
 
+def channel_network(tess: Tessellation, channel_facets, mesh_size: float) -> Network:
+    """The triangulated channel network: the centroid fan (mesh_size = 0) or gmsh at mesh_size * mean
+    sqrt(facet area) (``flow.mesh_size``, :mod:`.gmsh_mesh`)."""
+    if mesh_size == 0:
+        return build_network(tess, channel_facets)
+    from .gmsh_mesh import build_refined_network
+    return build_refined_network(tess, channel_facets, mesh_size)
+
+
 def solidify(case) -> Microstructure:
     t0 = time.perf_counter()
     geo, mat, sol = case["geometry"], case["material"], case["solidification"]
@@ -59,5 +68,5 @@ def solidify(case) -> Microstructure:
     state = state_at_solid_fraction(table, pyr.height, pyr.volume, float(np.prod(box)), sol["target_gs"],
                                     alloy.T_eut)
     ch = channel_widths(tess, pyr, state.pyramid_fs)
-    net = build_network(tess, ch.facet)
+    net = channel_network(tess, ch.facet, case["flow"]["mesh_size"])
     return Microstructure(tess, pyr, state, ch, net, time.perf_counter() - t0)
