@@ -9,7 +9,8 @@ SHELL := /bin/bash
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
-DEBS := yade freefem++ libfreefem++
+# libglu1-mesa ... libxinerama1: the libraries the gmsh wheel links (yade pulls them in too)
+DEBS := yade freefem++ libfreefem++ libglu1-mesa libxcursor1 libxft2 libxinerama1
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 CASE ?= smoke
 SET ?=

@@ -5,7 +5,7 @@ flow:      per solve at N = 1000 and 8000 grains (the paper's 100 um grains), wa
            of an echo request (the same arrays both ways, no assembly, no solve).
 mechanics: ms per DEM step and s per 1e-4 strain at N = 100, 500, 1000 (lumped model), cost exponent.
 coupling:  wall time and iterations of the gs094 scene to a strain of 0.005 with each accelerator.
-accuracy:  what accuracy costs: the same run with finer DEM steps and tighter coupling tolerances.
+accuracy:  what accuracy costs: the same run with finer DEM steps, tighter coupling tolerances, finer flow meshes.
 mesh:      the flow mesh (benchmarks/mesh.py): nodes, build and solve time per refinement, convergence of
            the permeability and of one coupled increment, Richardson estimates and the fan mesh's error.
 """
@@ -119,7 +119,12 @@ def bench_coupling(strain=0.005):
     return rows
 
 
-def bench_accuracy(strain=0.005):
+ACCURACY_KNOBS = (("mechanics.steps_per_increment", (250, 500, 1000, 2000, 4000)),
+                  ("coupling.abs_tol", (1e4, 1e3, 1e2, 1e1, 1.0)),
+                  ("flow.mesh_size", (0.0, 0.5, 0.25, 0.125)))     # 0 = the centroid fan, coarsest
+
+
+def bench_accuracy(strain=0.005, knobs=ACCURACY_KNOBS):
     """What accuracy costs in time: gs094 to a strain of 0.005 with finer DEM steps and tighter coupling
     tolerances (the absolute measure, RMS change of the cluster pressures, is the active one); the error
     is the stress difference from the finest setting of each sweep that ran, and from the monolithic
@@ -133,8 +138,7 @@ def bench_accuracy(strain=0.005):
     rows = [{"setting": "coupling.scheme", "value": "monolithic", "wall_s": mono["wall_s"],
              "stress_at_end_Pa": mono["stress_xx_Pa"], "iterations_mean": mono["coupling_iterations_mean"]}]
     print(json.dumps(rows[-1]), flush=True)
-    for key, values in (("mechanics.steps_per_increment", (250, 500, 1000, 2000, 4000)),
-                        ("coupling.abs_tol", (1e4, 1e3, 1e2, 1e1, 1.0))):
+    for key, values in knobs:
         runs = []
         for v in values:
             case = load_case("gs094", base + [f"{key}={v}", f"output.directory=\"{OUT / 'runs' / 'acc'}\""])
