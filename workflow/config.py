@@ -193,9 +193,9 @@ def _check_consistency(case: Case) -> None:
         what = "mechanics.solver = 'reference'" if mech["solver"] == "reference" else "coupling.scheme = 'monolithic'"
         raise CaseError(f"mechanics.grain_model = {mech['grain_model']!r}: {what} implements the lumped grain model "
                         f"only, allowed value is 'lumped'")
-    ms_ = case["flow"]["mesh_size"]
-    if 0.0 < ms_ < 0.05:
-        raise CaseError(f"flow.mesh_size = {ms_!r}: allowed 0 (the centroid fan) or a number >= 0.05 and <= 4")
+    size = case["flow"]["mesh_size"]
+    if 0.0 < size < 0.05:
+        raise CaseError(f"flow.mesh_size = {size!r}: allowed 0 (the centroid fan) or a number >= 0.05 and <= 4")
     kind = case["scene"]["kind"]
     if kind == "permeability":
         faces = [f for f in FACES if case["flow"][f"bc_{f}"] == "pressure"]
