@@ -147,6 +147,7 @@ class Scene:
             ib.phys.ks = 0.0
         O.step()        # the normal law sets its reference distance on the first step; then ours
         self.x0 = self.positions()
+        self.R0 = self.orientations()
         for c in range(C):
             ip = self.In[c].phys
             ip.kn = float(self.kn[c])
@@ -178,6 +179,15 @@ class Scene:
     def positions(self):
         O = self.O
         return np.array([tuple(O.bodies[c].state.pos) for c in self.clump])
+
+    def orientations(self):
+        """(N, 3, 3) rotation matrices of the grains (clump orientations)."""
+        O = self.O
+        out = np.empty((self.N, 3, 3))
+        for i, c in enumerate(self.clump):
+            m = O.bodies[c].state.ori.toRotationMatrix()
+            out[i] = [[m[r, k] for k in range(3)] for r in range(3)]
+        return out
 
     def refresh(self):
         """Re-fetch interaction handles (after a state restore)."""
@@ -312,7 +322,9 @@ class Scene:
                 el += 0.5 * e_n * e_n / i.phys.kn
             if i.phys.ks > 0:
                 el += 0.5 * e_s * e_s / i.phys.ks
-        return [width, fn, fs, overlap, F, x, np.array([ke_max, el, self.time]), Fn + Fs, Fb]
+        # rotation of each grain since the set-up: R(t) R0^T (the clump's frame is its principal axes)
+        rot = np.einsum("nij,nkj->nik", self.orientations(), self.R0).reshape(self.N, 9)
+        return [width, fn, fs, overlap, F, x, np.array([ke_max, el, self.time]), Fn + Fs, Fb, rot]
 
     def save(self):
         self.O.saveTmp("increment")

@@ -7,7 +7,8 @@ unit normal (grain a -> b), centroid and initial half-width. Supports per box fa
 facet on that face and their rotations about the in-plane axes (a symmetry plane), ``pulled`` imposes strain_rate * L along the face normal on them, ``free`` nothing.
 
 Every solver advances one increment under given channel pressures and returns a :class:`MechState`:
-per-channel full width w = max(0, 2 h0 + (u_b - u_a) . n) [m], contact forces, face reactions [N].
+per-channel full width w = max(0, 2 h0 + (u_b - u_a) . n) [m], contact forces, face reactions [N], and
+the rigid motion of each grain (translation u_g [m], rotation R_g about the nucleus [-]).
 """
 from __future__ import annotations
 
@@ -84,6 +85,7 @@ class MechState:
     elastic: float             # [J]
     time: float                # [s]
     contact_force_b: np.ndarray | None = None   # (C, 3) contact + shear force on grain b of each channel [N]
+    rotation: np.ndarray | None = None          # (N, 3, 3) rotation of each body since the start [-]
 
     def grain_stress(self, scene: MechScene, p_rel: np.ndarray) -> np.ndarray:
         """Love-Weber stress of each grain (N, 3, 3) [Pa] from the channel forces acting on it.
@@ -131,7 +133,15 @@ class MechanicsSolver(Closable):
         return von_mises(st.grain_stress(self.scene, p_rel))
 
     def grain_displacement(self, st: MechState) -> np.ndarray:
+        """Translation of each grain's nucleus since the start (N, 3) [m]."""
         return st.positions - self.scene.pos
+
+    def grain_rotation(self, st: MechState) -> np.ndarray:
+        """Rotation of each grain since the start (N, 3, 3), about its nucleus: a point X of grain g is
+        at x_g + u_g + R_g (X - x_g). Identity for a solver that reports none (rotations blocked)."""
+        if st.rotation is None:
+            return np.broadcast_to(np.eye(3), (len(self.scene.pos), 3, 3)).copy()
+        return np.asarray(st.rotation, float)
 
     def advance(self, p_rel: np.ndarray, torn: np.ndarray, dt: float, relax: bool = True) -> MechState:
         raise NotImplementedError  # pragma: no cover

@@ -179,8 +179,23 @@ class BondedYadeMechanics(YadeMechanics):
         np.add.at(Sg, self.unit_grain, S * sc.vol[:, None, None])
         return von_mises(Sg / np.maximum(vol, 1e-300)[:, None, None])
 
+    def _fit(self, st: MechState):
+        """Centroids of each grain's sub-particles at the start and now, and the best-fit rotation about
+        them (Kabsch: the rotation part of the polar decomposition of sum (x - xbar)(X - Xbar)^T)."""
+        g, X, x = self.unit_grain, self.scene.pos, st.positions
+        n = np.maximum(np.bincount(g, minlength=self.n_grains_), 1)[:, None]
+        Xc = np.stack([np.bincount(g, weights=X[:, k], minlength=self.n_grains_) for k in range(3)], 1) / n
+        xc = np.stack([np.bincount(g, weights=x[:, k], minlength=self.n_grains_) for k in range(3)], 1) / n
+        H = np.zeros((self.n_grains_, 3, 3))
+        np.add.at(H, g, np.einsum("ni,nj->nij", x - xc[g], X - Xc[g]))
+        U, _, Vt = np.linalg.svd(H)
+        U[:, :, 2] *= np.sign(np.linalg.det(U @ Vt))[:, None]      # a rotation, not a reflection
+        return Xc, xc, U @ Vt
+
+    def grain_rotation(self, st: MechState) -> np.ndarray:
+        return self._fit(st)[2]
+
     def grain_displacement(self, st: MechState) -> np.ndarray:
-        u = st.positions - self.scene.pos
-        n = np.bincount(self.unit_grain, minlength=self.n_grains_)
-        return np.stack([np.bincount(self.unit_grain, weights=u[:, k], minlength=self.n_grains_)
-                         for k in range(3)], axis=1) / np.maximum(n, 1)[:, None]
+        """Displacement of the nucleus under the best-fit rigid motion of the grain's sub-particles [m]."""
+        Xc, xc, R = self._fit(st)
+        return xc + np.einsum("nij,nj->ni", R, self.nuclei - Xc) - self.nuclei

@@ -44,6 +44,15 @@ def cross_matrix(v: np.ndarray) -> np.ndarray:
     return S
 
 
+def rotation_matrix(theta: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations by the angle |theta| about theta / |theta| (Rodrigues) [-]; the model is
+    linear in theta, this is the finite rotation that the pictures use (= I + [theta]x to first order)."""
+    ang = np.linalg.norm(theta, axis=1)
+    K = cross_matrix(np.where(ang[:, None] > 0, theta / np.where(ang > 0, ang, 1.0)[:, None], 0.0))
+    return (np.eye(3)[None] + np.sin(ang)[:, None, None] * K
+            + (1 - np.cos(ang))[:, None, None] * np.einsum("nij,njk->nik", K, K))
+
+
 class ReferenceMechanics(MechanicsSolver):
     name = "reference"
 
@@ -214,7 +223,8 @@ class ReferenceMechanics(MechanicsSolver):
         self.last_regularisation = float(np.abs(f_reg).max()) / scale
         elastic = 0.5 * float((fn * fn / self.kn).sum()) + 0.5 * float((ks * (sv * sv).sum(axis=1)).sum())
         u = q.reshape(-1, 6)[:, :3]
-        return MechState(width=self.width(q), normal_force=fn, shear_force=np.linalg.norm(shear_b, axis=1),
+        rot = rotation_matrix(q.reshape(-1, 6)[:, 3:])
+        return MechState(rotation=rot, width=self.width(q), normal_force=fn, shear_force=np.linalg.norm(shear_b, axis=1),
                          overlap=np.maximum(0.0, -self.gap(q)), grain_force=total.reshape(-1, 6)[:, :3].copy(),
                          positions=s.pos + u, kinetic_max=0.0, elastic=elastic, time=self.time,
                          contact_force_b=fn[:, None] * self.e + shear_b)

@@ -61,8 +61,9 @@ class YadeMechanics(MechanicsSolver):
         # the kinetic energy is sampled every ~100 DEM steps (each sample is a Python pass over the grains)
         out = self._call("advance", [np.asarray(p_rel, float), np.asarray(torn, bool),
                                      np.array([n_steps, relax_dt, float(max(2, n_steps // 100))])])
-        width, fn, fs, overlap, F, x, misc, fc, self.last_bond_forces = out
-        st = MechState(width, fn, fs, overlap, F, x, float(misc[0]), float(misc[1]), float(misc[2]), fc)
+        width, fn, fs, overlap, F, x, misc, fc, self.last_bond_forces, rot = out
+        st = MechState(width, fn, fs, overlap, F, x, float(misc[0]), float(misc[1]), float(misc[2]), fc,
+                       rotation=rot.reshape(-1, 3, 3))
         for name in ("width", "grain_force"):
             if not np.all(np.isfinite(getattr(st, name))):
                 raise FloatingPointError(f"YADE returned non-finite {name}: the DEM step is unstable")

@@ -20,7 +20,8 @@ import numpy as np
 from adapters.coupling import CouplingDiverged, IncrementLoop
 from adapters.mechanics import increment_time
 
-from ..output import box_axes, finish_plot, write_network_xdmf
+from ..output import box_axes, finish_plot
+from ..timeseries import TensileSeries
 
 
 def run(ctx) -> dict:
@@ -49,7 +50,6 @@ def run(ctx) -> dict:
     strain, sigma_max, eps_at_max, init_strain = 0.0, -np.inf, 0.0, None
     ke_ratio = []
     fracture_frac = case["failure"]["fracture_stress_fraction"]
-    field_strains = sorted(case["output"]["fields_at_strains"])
     from tqdm import tqdm
     bar = tqdm(total=mech_cfg["max_strain"], unit="strain", bar_format="{l_bar}{bar}| {n:.4f}/{total:.4f} {postfix}",
                disable=None)
@@ -57,6 +57,7 @@ def run(ctx) -> dict:
     unstable = 0
     tear_increment = np.full(len(ms.channels.half_width), -1)
     vm_hist, torn_hist = [], []
+    series = TensileSeries(out, ms, mech, loop, case)    # channels.xdmf, grains.xdmf, view.py
     try:
         while strain < mech_cfg["max_strain"] - 1e-12:
             dt = min(dt0, (mech_cfg["max_strain"] - strain) / rate)
@@ -101,8 +102,7 @@ def run(ctx) -> dict:
                 log.say(f"strain {strain:.4f}: stress {sigma / 1e6:.3f} MPa, mean p {hist.rows[-1]['p_mean'] / 1e6:.3f} MPa, "
                         f"{int(res.torn.sum())} torn (+{res.new_tears}), {res.iterations} iterations, {res.halvings} halvings")
             bar.update(strain - bar.n)
-            while field_strains and strain >= field_strains[0] - 1e-12:
-                _write_fields(out, ms, loop, res, field_strains.pop(0), vm=vm_hist[-1], u=mech.grain_displacement(st))
+            series.increment(res, vm_hist[-1], sigma)
             if kind == "tensile" and sigma_max > 0 and sigma < fracture_frac * sigma_max and strain > eps_at_max:
                 status = "fractured (stress below fracture_stress_fraction of sigma_max)"
                 break
@@ -113,8 +113,8 @@ def run(ctx) -> dict:
             extra["grain_von_mises_Pa"] = np.array(vm_hist)
             extra["torn_channels"] = np.array(torn_hist)
         hist.write(out / "history.h5", **extra)
-    _write_fields(out, ms, loop, res, strain, name="fields_final", vm=vm_hist[-1] if vm_hist else None,
-                  u=mech.grain_displacement(res.state))
+    if vm_hist:
+        series.finish(res, vm_hist[-1])
     if case["output"]["png"]:
         hist.plots(out, case, init_strain)
         if kind == "tensile" and vm_hist:
@@ -226,18 +226,6 @@ class History:
                     f"Liquid pressure and cavitation pressure ({case.name})")
 
 
-def _write_fields(out, ms, loop, res, strain, name=None, vm=None, u=None):
-    """Channels (pressure, width, torn) as XDMF and grains (von Mises, displacement) as VTU."""
-    net = ms.network
-    tag = name or f"fields_strain{strain:.4f}"
-    if vm is not None:
-        _write_grains(out / f"{tag}_grains.vtu", ms, u, vm)
-    cell = {"width_m": loop.width[net.tri_channel], "torn": res.torn[net.tri_channel].astype(float),
-            "pressure_Pa": res.p_channel[net.tri_channel]}
-    point = {"pressure_Pa": res.p_nodal} if res.p_nodal is not None else None
-    write_network_xdmf(out / f"{tag}.xdmf", net, cell, point)
-
-
 def _fig7(out, ms, hist, vm, torn, case):
     """Fig. 7: von Mises stress of the grains on the channel network, torn channels white, at three
     strains: (a) the last increment before the first tear (or mid-test), (b) sigma_max, (c) the end."""
@@ -272,14 +260,3 @@ def _fig7(out, ms, hist, vm, torn, case):
     fig.suptitle(f"Von Mises stress and torn channels (white), {case.name}")
     fig.savefig(out / "fig7_von_mises.png", dpi=100)
     plt.close(fig)
-
-
-def _write_grains(path, ms, u, vm):
-    import meshio
-    from ..solidification.tessellation import tetrahedra
-    pts, tets, gid = tetrahedra(ms.tess)
-    # move each tetrahedron with its grain (rigid translation of the lumped grain)
-    pts_t = pts[tets] + u[gid][:, None, :]
-    cells = np.arange(4 * len(tets)).reshape(-1, 4)
-    meshio.write(path, meshio.Mesh(pts_t.reshape(-1, 3), [("tetra", cells)],
-                                   cell_data={"grain": [gid.astype(float)], "von_mises_Pa": [vm[gid]]}))
