@@ -65,7 +65,10 @@ def test_first_tear_is_connected_to_a_free_face_and_torn_channels_carry_pa(tiny)
                 on_free.add(int(c))
     assert on_free & set(first.tolist())
     import meshio
-    m = meshio.read(out / "fields_final.xdmf")
-    torn = m.cell_data["torn"][0] > 0.5
+    with meshio.xdmf.TimeSeriesReader(out / "channels.xdmf") as r:     # the series' last step: the end
+        r.read_points_cells()
+        t, point, cell = r.read_data(r.num_steps - 1)
+    assert t == pytest.approx(hist["strain"][-1])
+    torn = cell["torn"][0] == 1
     assert torn.any()
-    assert np.all(m.cell_data["pressure_Pa"][0][torn] == case["material"]["p_a"])
+    assert np.all(cell["pressure_mean_Pa"][0][torn] == case["material"]["p_a"])
