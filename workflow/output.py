@@ -73,16 +73,22 @@ def write_network_xdmf(path: Path, net, cell_data: dict, point_data: dict | None
     """The channel network as triangles (XDMF + HDF5), cell data per triangle, point data per node."""
     import meshio
     mesh = meshio.Mesh(net.points, [("triangle", net.triangles)],
-                       cell_data={k: [np.asarray(v, float)] for k, v in cell_data.items()},
-                       point_data={k: np.asarray(v, float) for k, v in (point_data or {}).items()})
+                       cell_data={k: [_typed(v)] for k, v in cell_data.items()},
+                       point_data={k: _typed(v) for k, v in (point_data or {}).items()})
     meshio.write(path, mesh)
+
+
+def _typed(v) -> np.ndarray:
+    """Ids and flags as 32-bit integers, everything else as float64."""
+    v = np.asarray(v)
+    return v.astype(np.int32) if v.dtype.kind in "iub" else v.astype(float)
 
 
 def write_grains_vtu(path: Path, ms) -> None:
     import meshio
     from .solidification.tessellation import tetrahedra
     pts, tets, gid = tetrahedra(ms.tess)
-    meshio.write(path, meshio.Mesh(pts, [("tetra", tets)], cell_data={"grain": [gid.astype(float)]}))
+    meshio.write(path, meshio.Mesh(pts, [("tetra", tets)], cell_data={"grain_id": [gid.astype(np.int32)]}))
 
 
 def plot_network(path: Path, net, box, values, label: str, title: str, max_triangles: int = 60000,

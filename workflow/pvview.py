@@ -9,7 +9,8 @@ It opens ``grains.xdmf`` and ``channels.xdmf`` (temporal collections, time = str
 one camera: left the grains coloured by their von Mises stress [MPa] (cell data von_mises_Pa), right
 the intact channels coloured by the liquid pressure [MPa] (point data pressure_Pa) with the torn
 channels white, as in the paper's Fig. 7. It saves ``fig7a.png`` (the step before the first tear),
-``fig7b.png`` (sigma_max) and ``fig7c.png`` (the end) next to itself; a series without these steps
+``fig7b.png`` (sigma_max; the first tear when sigma_max is the step before it) and ``fig7c.png``
+(the end) next to itself; a series without these steps
 (a run killed early) gives its first, middle and last steps instead. Only ParaView's own modules
 are used (paraview.simple; tested with ParaView 5.11).
 """
@@ -36,13 +37,17 @@ def steps():
 
 
 def fig7_times(all_steps):
-    picks = []
-    for letter, label in STATES:
+    """(letter, strain, what) of the three states; when sigma_max is the step before the first tear,
+    (b) is the first tear instead, so that the three pictures differ."""
+    def find(label):
         hit = [t for t, name in all_steps if label in name]
-        picks.append((letter, hit[0] if hit else None))
-    if any(t is None for _, t in picks):
+        return hit[0] if hit else None
+    picks = [(letter, find(label), label) for letter, label in STATES]
+    if picks[1][1] is not None and picks[1][1] == picks[0][1] and find("first tear") is not None:
+        picks[1] = ("b", find("first tear"), "first tear")
+    if any(t is None for _, t, _ in picks):
         ts = [t for t, _ in all_steps]
-        picks = [("a", ts[0]), ("b", ts[len(ts) // 2]), ("c", ts[-1])]
+        picks = [("a", ts[0], "first step"), ("b", ts[len(ts) // 2], "middle step"), ("c", ts[-1], "last step")]
     return picks
 
 
@@ -132,18 +137,18 @@ def torn_count(src, time):
 def save_fig7(p):
     picks = fig7_times(steps())
     # one colour scale for the three states (as in Fig. 7)
-    vr = [cell_range(p["grains"], "von_mises_Pa", t) for _, t in picks]
-    prr = [r for r in (point_range(p["intact"], "pressure_Pa", t) for _, t in picks) if r]
+    vr = [cell_range(p["grains"], "von_mises_Pa", t) for _, t, _ in picks]
+    prr = [r for r in (point_range(p["intact"], "pressure_Pa", t) for _, t, _ in picks) if r]
     vmax = max(r[1] for r in vr if r) if any(vr) else 1.0
     p["vm"].RescaleTransferFunction(0.0, max(vmax, 1e-9))
     if prr:
         p["pr"].RescaleTransferFunction(min(r[0] for r in prr), max(max(r[1] for r in prr), min(r[0] for r in prr) + 1))
     saved = []
-    for letter, t in picks:
+    for letter, t, what in picks:
         p["scene"].AnimationTime = t
         ts = cell_range(p["grains"], "time_s", t)
         secs = f", t = {ts[0]:.1f} s" if ts else ""
-        p["labels"][0].Text = f"({letter}) strain {t:.4f}{secs}: grains, von Mises stress"
+        p["labels"][0].Text = f"({letter}) {what}: strain {t:.4f}{secs}\ngrains: von Mises stress"
         p["labels"][1].Text = f"channels: liquid pressure, {torn_count(p['torn'], t)} torn channels white"
         Render(p["left"])
         Render(p["right"])

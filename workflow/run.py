@@ -54,7 +54,7 @@ def run_case(case: Case) -> dict:
         write_geometry_h5(out / "geometry.h5", ms)
         h_tri = ms.channels.half_width[ms.network.tri_channel]
         write_network_xdmf(out / "network.xdmf", ms.network, {"half_width_m": h_tri,
-                                                               "channel": ms.network.tri_channel})
+                                                               "channel_id": ms.network.tri_channel})
         if ms.tess.n_grains <= 2000:
             write_grains_vtu(out / "grains.vtu", ms)
         if case["output"]["png"]:

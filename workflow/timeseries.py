@@ -92,7 +92,7 @@ class RunSeries:
         self.out = Path(out)
         self.dir = self.out / SERIES_DIR
         self.dir.mkdir(parents=True, exist_ok=True)
-        for old in self.dir.glob("step_*.h5"):          # from an earlier run of this case
+        for old in self.dir.glob("step_*"):          # from an earlier run of this case
             old.unlink()
         self.nuclei = ms.tess.nuclei
         self.pairs = ms.tess.facet_grains[ms.channels.facet]
