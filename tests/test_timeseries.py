@@ -219,6 +219,40 @@ def test_view_py_draws_the_three_states_of_fig7(run):
     assert np.abs(imgs[0] - imgs[2]).mean() > 1e-3          # the states differ
 
 
+RUN_XDMF_CHECK = """
+import sys
+from paraview.simple import XDMFReader
+from paraview import servermanager
+r = XDMFReader(FileNames=[sys.argv[1]])
+r.UpdatePipelineInformation()
+t = list(r.TimestepValues)
+r.UpdatePipeline(t[-1])
+d = servermanager.Fetch(r)
+print(len(t), t[-1])
+for i in range(d.GetNumberOfBlocks()):
+    print(d.GetMetaData(i).Get(d.NAME()), d.GetBlock(i).GetNumberOfCells(), d.GetBlock(i).GetPoints().GetPoint(0)[0])
+"""
+
+
+@pytest.mark.skipif(PVPYTHON is None, reason="ParaView (pvpython) not installed")
+def test_paraview_plays_both_meshes_from_run_xdmf(run, tmp_path):
+    case, s, hist, geo, out = run
+    script = tmp_path / "check.py"
+    script.write_text(RUN_XDMF_CHECK)
+    res = subprocess.run([PVPYTHON, str(script), str(out / "run.xdmf")], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    lines = res.stdout.strip().splitlines()[-3:]
+    n, t_end = lines[0].split()
+    gp, gcells, gsteps = read_series(out / "grains.xdmf")
+    cp, ccells, csteps = read_series(out / "channels.xdmf")
+    assert int(n) == len(gsteps) and float(t_end) == pytest.approx(hist["strain"][-1])
+    blocks = {ln.split()[0].split("[")[0]: ln.split()[1:] for ln in lines[1:]}
+    assert int(blocks["grains"][0]) == len(gcells[0].data) and int(blocks["channels"][0]) == len(ccells[0].data)
+    # the last step's moved geometry, not the reference one
+    x_end = paraview_geometry(out / "grains.xdmf", -1)[0, 0]
+    assert float(blocks["grains"][1]) == pytest.approx(x_end, rel=1e-6)
+
+
 def rotation_scene(r=2e-5):
     """Two grains along x; b may only rotate about z; the channel's facet centroid is off the centre
     line by r in y, so a channel pressure p turns b: M_z = -r p A against the shear member's k_s l_b^2."""

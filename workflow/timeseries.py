@@ -27,8 +27,11 @@ Arrays (units in the name; ids and flags are 32-bit integers):
 ``time_s`` is the time since the start of the loading [s], constant over the cells of a step (meshio's
 time-series reader has no per-step field data).
 
+``run.xdmf`` holds both meshes in one file for ParaView (its "XDMF Reader": two blocks, grains and
+channels, per step): a temporal collection of spatial collections over the same HDF5 data.
+
 Files: ``series/mesh.h5`` (connectivity, reference points, the constant ids) and one
-``series/step_NNNN.h5`` per step. A step's HDF5 file is written and closed before the XML of both
+``series/step_NNNN.h5`` per step. A step's HDF5 file is written and closed before the XML of the
 collections is rewritten to a temporary file and renamed over the old one (atomic on POSIX), so a run
 killed at any moment leaves two readable series up to the last step written.
 """
@@ -44,6 +47,7 @@ import numpy as np
 SERIES_DIR = "series"
 CHANNELS = "channels.xdmf"
 GRAINS = "grains.xdmf"
+RUN = "run.xdmf"
 
 
 @dataclass
@@ -159,47 +163,58 @@ class RunSeries:
     def _write_xml(self) -> None:
         nc, tc = len(self.cm.X), len(self.cm.triangles)
         ng, tg = len(self.gm.X), len(self.gm.tets)
-        ch = [("Triangle", tc, 3, "channels/triangles"), ("channels/points_m", nc),
+        ch = ("channels", ("Triangle", tc, 3, "channels/triangles"), ("channels/points_m", nc),
               [("pressure_Pa", "Node", nc, 1, None), ("displacement_m", "Node", nc, 3, None),
                ("pressure_mean_Pa", "Cell", tc, 1, None), ("half_width_m", "Cell", tc, 1, None),
                ("torn", "Cell", tc, 1, "Int"), ("channel_id", "Cell", tc, 1, "mesh"),
-               ("grain_a", "Cell", tc, 1, "mesh"), ("grain_b", "Cell", tc, 1, "mesh"), ("time_s", "Cell", tc, 1, None)]]
-        gr = [("Tetrahedron", tg, 4, "grains/tetrahedra"), ("grains/points_m", ng),
+               ("grain_a", "Cell", tc, 1, "mesh"), ("grain_b", "Cell", tc, 1, "mesh"), ("time_s", "Cell", tc, 1, None)])
+        gr = ("grains", ("Tetrahedron", tg, 4, "grains/tetrahedra"), ("grains/points_m", ng),
               [("displacement_m", "Node", ng, 3, None), ("von_mises_Pa", "Cell", tg, 1, None),
-               ("grain_id", "Cell", tg, 1, "mesh"), ("time_s", "Cell", tg, 1, None)]]
-        for fname, group, spec in ((CHANNELS, "channels", ch), (GRAINS, "grains", gr)):
-            text = self._collection(group, *spec)
+               ("grain_id", "Cell", tg, 1, "mesh"), ("time_s", "Cell", tg, 1, None)])
+        steps = sorted(self.steps, key=lambda s: s["strain"])
+        files = ((CHANNELS, "channels", lambda s: self._uniform(ch, s, 6, time=True)),
+                 (GRAINS, "grains", lambda s: self._uniform(gr, s, 6, time=True)),
+                 # both meshes in one file for ParaView: per step a spatial collection of the two
+                 (RUN, "run", lambda s: [f'      <Grid Name={_name(s)} GridType="Collection" CollectionType="Spatial">',
+                                         f'        <Time Value="{s["strain"]!r}"/>',
+                                         *self._uniform(gr, s, 8), *self._uniform(ch, s, 8), "      </Grid>"]))
+        for fname, group, grid in files:
+            lines = ['<?xml version="1.0"?>', '<Xdmf Version="3.0">', "  <Domain>",
+                     f'    <Grid Name="{group}" GridType="Collection" CollectionType="Temporal">']
+            for st in steps:
+                lines += grid(st)
+            lines += ["    </Grid>", "  </Domain>", "</Xdmf>", ""]
             tmp = self.out / (fname + ".part")
-            tmp.write_text(text)
+            tmp.write_text("\n".join(lines))
             os.replace(tmp, self.out / fname)
 
-    def _collection(self, group, topo, geom, attrs) -> str:
-        ttype, n_cells, per, tpath = topo
-        gpath, n_pts = geom
-        mesh = f"{SERIES_DIR}/mesh.h5"
-        lines = ['<?xml version="1.0"?>', '<Xdmf Version="3.0">', "  <Domain>",
-                 f'    <Grid Name="{group}" GridType="Collection" CollectionType="Temporal">']
-        for s in sorted(self.steps, key=lambda s: s["strain"]):
-            step = f"{SERIES_DIR}/{s['file']}"
-            name = quoteattr(f"strain {s['strain']:.5f} ({s['label']})")
-            lines += [f'      <Grid Name={name} GridType="Uniform">',
-                      f'        <Time Value="{s["strain"]!r}"/>',
-                      f'        <Topology TopologyType="{ttype}" NumberOfElements="{n_cells}">',
-                      f'          {_item(mesh, tpath, (n_cells, per), "Int")}',
-                      "        </Topology>",
-                      '        <Geometry GeometryType="XYZ">',
-                      f'          {_item(step, gpath, (n_pts, 3), "Float")}',
-                      "        </Geometry>"]
-            for aname, center, n, comp, kind in attrs:
-                src, dtype = (mesh, "Int") if kind == "mesh" else (step, kind or "Float")
-                atype = "Vector" if comp == 3 else "Scalar"
-                dims = (n, 3) if comp == 3 else (n,)
-                lines += [f'        <Attribute Name="{aname}" AttributeType="{atype}" Center="{center}">',
-                          f'          {_item(src, f"{group}/{aname}", dims, dtype)}',
-                          "        </Attribute>"]
-            lines.append("      </Grid>")
-        lines += ["    </Grid>", "  </Domain>", "</Xdmf>", ""]
-        return "\n".join(lines)
+    def _uniform(self, spec, s, indent: int, time: bool = False) -> list:
+        """The XML lines of one mesh at one step."""
+        group, (ttype, n_cells, per, tpath), (gpath, n_pts), attrs = spec
+        mesh, step, sp = f"{SERIES_DIR}/mesh.h5", f"{SERIES_DIR}/{s['file']}", " " * indent
+        name = _name(s) if time else f'"{group}"'
+        lines = [f'{sp}<Grid Name={name} GridType="Uniform">']
+        if time:
+            lines.append(f'{sp}  <Time Value="{s["strain"]!r}"/>')
+        lines += [f'{sp}  <Topology TopologyType="{ttype}" NumberOfElements="{n_cells}">',
+                  f'{sp}    {_item(mesh, tpath, (n_cells, per), "Int")}',
+                  f"{sp}  </Topology>",
+                  f'{sp}  <Geometry GeometryType="XYZ">',
+                  f'{sp}    {_item(step, gpath, (n_pts, 3), "Float")}',
+                  f"{sp}  </Geometry>"]
+        for aname, center, n, comp, kind in attrs:
+            src, dtype = (mesh, "Int") if kind == "mesh" else (step, kind or "Float")
+            atype = "Vector" if comp == 3 else "Scalar"
+            dims = (n, 3) if comp == 3 else (n,)
+            lines += [f'{sp}  <Attribute Name="{aname}" AttributeType="{atype}" Center="{center}">',
+                      f'{sp}    {_item(src, f"{group}/{aname}", dims, dtype)}',
+                      f"{sp}  </Attribute>"]
+        lines.append(f"{sp}</Grid>")
+        return lines
+
+
+def _name(s: dict) -> str:
+    return quoteattr(f"strain {s['strain']:.5f} ({s['label']})")
 
 
 def _item(file: str, path: str, dims, dtype: str) -> str:
