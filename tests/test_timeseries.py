@@ -216,7 +216,8 @@ def test_view_py_draws_the_three_states_of_fig7(run):
         assert len(colours) > 500, f"fig7{letter}.png looks blank"
         assert img.std() > 0.05
         imgs.append(img)
-    assert np.abs(imgs[0] - imgs[2]).mean() > 1e-3          # the states differ
+    for i, j in ((0, 1), (1, 2), (0, 2)):                    # three different states
+        assert np.abs(imgs[i] - imgs[j]).mean() > 1e-3
 
 
 RUN_XDMF_CHECK = """

@@ -39,8 +39,8 @@ def steps():
 def fig7_times(all_steps):
     """(letter, strain, what) of the three states; when sigma_max is the step before the first tear,
     (b) is the first tear instead, so that the three pictures differ."""
-    def find(label):
-        hit = [t for t, name in all_steps if label in name]
+    def find(label):    # a step's name is "strain 0.01500 (why, why, ...)"
+        hit = [t for t, name in all_steps if label in name[name.find("(") + 1:name.rfind(")")].split(", ")]
         return hit[0] if hit else None
     picks = [(letter, find(label), label) for letter, label in STATES]
     if picks[1][1] is not None and picks[1][1] == picks[0][1] and find("first tear") is not None:
