@@ -189,7 +189,7 @@ class BondedYadeMechanics(YadeMechanics):
         H = np.zeros((self.n_grains_, 3, 3))
         np.add.at(H, g, np.einsum("ni,nj->nij", x - xc[g], X - Xc[g]))
         U, _, Vt = np.linalg.svd(H)
-        U[:, :, 2] *= np.sign(np.linalg.det(U @ Vt))[:, None]      # a rotation, not a reflection
+        U[:, :, 2] *= np.where(np.linalg.det(U @ Vt) < 0, -1.0, 1.0)[:, None]     # a rotation, not a reflection
         return Xc, xc, U @ Vt
 
     def grain_rotation(self, st: MechState) -> np.ndarray:
