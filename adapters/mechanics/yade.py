@@ -71,9 +71,9 @@ class YadeMechanics(MechanicsSolver):
         out = self._call("advance", [np.asarray(p_rel, float), np.asarray(torn, bool),
                                      np.array([n_steps, relax_dt, float(max(2, n_steps // 100)), step,
                                                self.settle_steps, self.settle_ke])])
-        width, fn, fs, overlap, F, x, misc, fc, self.last_bond_forces = out
+        width, fn, fs, overlap, F, x, misc, fc, self.last_bond_forces, rot = out
         st = MechState(width, fn, fs, overlap, F, x, float(misc[0]), float(misc[1]), float(misc[2]), fc,
-                       kinetic_end=float(misc[3]))
+                       kinetic_end=float(misc[3]), rotation=rot.reshape(-1, 3, 3))
         self.last_settle_steps = int(misc[4])
         for name in ("width", "grain_force"):
             if not np.all(np.isfinite(getattr(st, name))):
