@@ -2,6 +2,8 @@
 #   make case CASE=gs094 [SET="key=value ..."]   run cases/<CASE>.toml -> results/<CASE>/
 #   make test                                     the test suite (what CI runs)
 #   make bench                                    speed benchmarks -> results/bench/
+#   make sweep CASE=fig8 OVER="key=v1,v2 ..." [SET=...] [WORKERS=n] [SCHEDULER=tcp://host:port]
+#                                                 a sweep on Dask -> results/<CASE>/sweep/ (docs/sweeps.md)
 #   make fig4                                     Fig. 4: K Ss^2 against gs with Carman-Kozeny
 #   make fig8                                     Fig. 8: sigma_max against gs (coupled runs, minutes)
 #   make compare CASE=gs094                       partitioned against the monolithic reference -> results/<CASE>/compare/
@@ -13,8 +15,10 @@ DEBS := yade freefem++ libfreefem++
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 CASE ?= smoke
 SET ?=
+OVER ?=
+SWEEP_SET = $(strip $(SET) $(if $(strip $(WORKERS)),sweep.workers=$(WORKERS)) $(if $(strip $(SCHEDULER)),sweep.scheduler=\"$(SCHEDULER)\"))
 
-.PHONY: setup system venv case check test test-slow bench fig4 fig8 compare clean
+.PHONY: setup system venv case check test test-slow bench sweep fig4 fig8 compare clean
 
 setup: system venv
 
@@ -48,11 +52,11 @@ test-slow: setup
 bench: setup
 	$(PY) -m benchmarks $(BENCH)
 
-fig4: setup
-	$(PY) -m workflow fig4 $(if $(strip $(SET)),--set $(SET))
+sweep: setup
+	$(PY) -m workflow sweep $(CASE) $(if $(strip $(OVER)),--over $(OVER)) $(if $(SWEEP_SET),--set $(SWEEP_SET))
 
-fig8: setup
-	$(PY) -m workflow fig8 $(if $(strip $(SET)),--set $(SET))
+fig4 fig8: setup
+	$(PY) -m workflow sweep $@ $(if $(strip $(OVER)),--over $(OVER)) $(if $(SWEEP_SET),--set $(SWEEP_SET))
 
 compare: setup
 	$(PY) -m workflow compare $(CASE) $(if $(strip $(SET)),--set $(SET))

@@ -220,3 +220,14 @@ def load_case(name_or_path: str | Path, overrides: list[str] | tuple = ()) -> Ca
     except tomllib.TOMLDecodeError as exc:
         raise CaseError(f"{path.name}: not valid TOML ({exc})") from None
     return build_case(values, overrides, name=path.stem)
+
+
+def case_hash(case: Case) -> str:
+    """Identity of a resolved case: sha256 (16 hex digits) of its name and every value, less the [sweep]
+    table and output.directory, which say how and where a run is made, not what it computes."""
+    import hashlib
+    import json
+    data = {s: v for s, v in case.items() if s != "sweep"}
+    data["output"] = {k: v for k, v in data["output"].items() if k != "directory"}
+    text = json.dumps({"name": case.name, "case": data}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]

@@ -11,7 +11,7 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-from .config import Case, CaseError
+from .config import Case, CaseError, case_hash
 from .modules import Modules
 from .output import (RunLog, plot_network, result_dir, write_geometry_h5, write_grains_vtu, write_json,
                      write_network_xdmf)
@@ -43,7 +43,8 @@ def run_case(case: Case) -> dict:
     out = result_dir(case)
     (out / "traceback.txt").unlink(missing_ok=True)      # from an earlier failed run of this case
     log = RunLog(case, out)
-    summary: dict = {"case": case.name, "scene": case["scene"]["kind"], "status": "running"}
+    summary: dict = {"case": case.name, "scene": case["scene"]["kind"], "status": "running",
+                     "case_hash": case_hash(case)}   # a sweep's resume test (workflow/sweep.py)
     modules = None
     try:
         ms = solidify(case)
@@ -100,10 +101,17 @@ def main(argv: list[str] | None = None) -> int:
         "--set", dest="overrides", nargs="*", default=[])
     sub.add_parser("fig8", help="draw Fig. 8 (cases/fig8.toml): sigma_max against gs").add_argument(
         "--set", dest="overrides", nargs="*", default=[])
+    sw = sub.add_parser("sweep", help="run cases/<CASE>.toml over a product of values on Dask -> results/<CASE>/sweep/")
+    sw.add_argument("case")
+    sw.add_argument("--over", nargs="*", default=[], metavar="KEY=V1,V2", help="swept keys (with the case's [sweep] over)")
+    sw.add_argument("--set", dest="overrides", nargs="*", default=[])
     cmp_ = sub.add_parser("compare", help="run a coupled case partitioned and monolithic -> results/<CASE>/compare/")
     cmp_.add_argument("case")
     cmp_.add_argument("--set", dest="overrides", nargs="*", default=[])
     args = ap.parse_args(argv)
+    if args.cmd == "sweep":
+        from .sweep import main as sweep
+        return sweep(args.case, " ".join(args.over), args.overrides)
     if args.cmd == "compare":
         from .compare import main as compare
         return compare(args.case, [o for item in args.overrides for o in item.split()])
