@@ -32,6 +32,7 @@ import json
 import math
 import os
 import re
+import shutil
 import subprocess
 import sys
 import time
@@ -195,13 +196,10 @@ def finished_earlier(run: Run) -> dict | None:
 
 
 # ---------------------------------------------------------------------------------------------- task
-def _die_with_parent():                          # the run stops if its worker process dies
-    try:
-        import ctypes
-        import signal
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGTERM))   # PR_SET_PDEATHSIG
-    except OSError:
-        pass
+def _die_with_parent() -> list[str]:
+    """Command prefix that sends the run SIGTERM when its worker dies (Linux PR_SET_PDEATHSIG through
+    util-linux setpriv; without setpriv a run outlives a killed worker)."""
+    return ["setpriv", "--pdeathsig", "TERM"] if shutil.which("setpriv") else []
 
 
 def run_point(case_ref: str, overrides: list, directory: str, case_name: str) -> dict:
@@ -212,11 +210,10 @@ def run_point(case_ref: str, overrides: list, directory: str, case_name: str) ->
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(root)] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
-    cmd = [sys.executable, "-m", "workflow", "run", case_ref, "--set", *overrides,
+    cmd = _die_with_parent() + [sys.executable, "-m", "workflow", "run", case_ref, "--set", *overrides,
            f"output.directory={json.dumps(str(d))}"]
     with open(d / RUN_OUT, "w") as fh:
-        rc = subprocess.run(cmd, cwd=root, env=env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                            preexec_fn=_die_with_parent).returncode
+        rc = subprocess.run(cmd, cwd=root, env=env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL).returncode
     try:
         summary = json.loads((d / case_name / "summary.json").read_text())
     except (OSError, ValueError):
