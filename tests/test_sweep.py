@@ -125,3 +125,12 @@ def test_cluster_keys_are_checked_before_anything_starts():
     with pytest.raises(CaseError, match="sweep.figure = 'fig8': needs 'sigma_max_Pa'"):
         plan("smoke", OVER, ["sweep.figure=fig8", "sweep.outputs=[\"KSs2\"]"])
     assert len(plan("smoke", OVER, ["sweep.scheduler=\"tcp://10.0.0.5:8786\""]).runs) == 4
+
+
+def test_the_command_line_reports_a_bad_swept_key_in_one_line(tmp_results, capsys):
+    from workflow.run import main
+    assert main(["sweep", "smoke", "--over", "geometry.seed=1,2", "geometry.n_grains=40,-1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["error: geometry.n_grains = -1: out of range, allowed integer >= 2 and <= 200000"]
+    assert not (tmp_results / "results" / "smoke" / "sweep").exists() or not any(
+        (tmp_results / "results" / "smoke" / "sweep").iterdir())
