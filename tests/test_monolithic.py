@@ -166,6 +166,8 @@ def test_compare_metrics_from_two_histories():
     assert m["rel_diff_sigma_max"] == pytest.approx(0.1 / 2.6)
     assert m["rel_diff_crack_initiation_strain"] == pytest.approx(1 / 3)
     assert m["torn_set_jaccard"] == pytest.approx(1 / 3)
+    # past the first tear, at each strain: a = {1} against b = {} (0), then {0, 1} against {1, 2} (1/3)
+    assert m["torn_set_jaccard_by_strain"] == [[2e-3, 0.0], [3e-3, pytest.approx(1 / 3)]]
     assert m["max_rel_diff_pressure"] == pytest.approx(0.1 / 1.1)      # before the first tear (strain 2e-3)
     assert m["end_monolithic"].startswith("CouplingDiverged") and m["final_strain_partitioned"] == 3e-3
     assert m["goal_met"] is False

@@ -6,7 +6,8 @@ compare_stress_strain.png, compare_pressure_strain.png and compare.json with
   crack-initiation strain, the strain of the first increment with a torn channel), both taken from
   the histories, so that a run that stopped with an error counts for what it reached;
 - torn_set_jaccard = |T_part & T_mono| / |T_part | T_mono| of the torn channels at the end of each run,
-  and at the last strain both runs reached (torn_set_jaccard_common_strain);
+  at the last strain both runs reached (torn_set_jaccard_common_strain), and at every monolithic strain
+  with a torn channel up to there (torn_set_jaccard_by_strain: [strain, overlap] pairs);
 - max_rel_diff_pressure = max over the strains before the first tear of |p_mean,part - p_mean,mono| /
   max |p_mean,mono| (the partitioned curve interpolated on the monolithic strains), and the same for
   the stress (max_rel_diff_stress_before_tear);
@@ -69,6 +70,16 @@ def metrics(hp: dict, hm: dict, sp: dict, sm: dict) -> dict:
         im = int(np.searchsorted(hm["strain"], common + 1e-12) - 1)
         out["common_strain"] = float(common)
         out["torn_set_jaccard_common_strain"] = _jaccard(tp[ip].astype(bool), tm[im].astype(bool))
+        # past the first tear: the overlap at every monolithic strain both runs reached (the partitioned
+        # state is its last increment at or before that strain: halvings make the strain lists differ)
+        by = []
+        for jm, e in enumerate(hm["strain"]):
+            if e > common + 1e-12:
+                break
+            jp = int(np.searchsorted(hp["strain"], e + 1e-12) - 1)
+            if jp >= 0 and (tm[jm].any() or tp[jp].any()):
+                by.append([float(e), _jaccard(tp[jp].astype(bool), tm[jm].astype(bool))])
+        out["torn_set_jaccard_by_strain"] = by
     else:
         out["torn_set_jaccard"] = out["torn_set_jaccard_common_strain"] = None
     # curves before the first tear of either run, partitioned interpolated on the monolithic strains
