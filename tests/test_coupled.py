@@ -37,7 +37,7 @@ def test_runs_to_the_end_with_every_increment_converged(tiny):
     # every increment verified (iterations add up the rounds of the resolved tear generations, each round
     # below max_iterations or the increment would have been cut)
     assert s["unconverged_increments"] == 0 and np.all(hist["verified"] == 1)
-    assert np.all(hist["volume_residual"] <= case["coupling"]["volume_tol"])
+    assert np.all((hist["volume_residual"] <= case["coupling"]["volume_tol"]) | (hist["pinned"] == 1))
     assert s["kinetic_to_elastic_max"] <= case["mechanics"]["ke_ratio_max"]
     assert s["end"].startswith("fractured") or s["end"] == "max_strain"
 

@@ -114,7 +114,8 @@ def test_accepted_increments_close_the_volume_balance_and_never_on_a_first_step(
         mech = MockMechanics(2 * ms.channels.half_width)
         res = run(c, ms, mech)
         for r in res:
-            assert r.verified and r.volume_residual <= tol and r.iterations >= 2
+            # (or pinned: the bracket closed below volume_tol x abs_tol, here at the flow solve's round-off)
+            assert r.verified and (r.volume_residual <= tol or r.pinned) and r.iterations >= 2
             # the widths returned are those the mechanics gave for the accepted pressures
             w_check = np.maximum(mech.saved[0] + (mech.u + mech.c * r.p_mech) * r.dt, 0.0)
             assert np.allclose(r.state.width, w_check, rtol=0, atol=1e-18)
@@ -165,3 +166,22 @@ def test_a_tear_makes_the_accelerator_forget_the_old_operator(tiny):
         res = [loop.step(0.5) for _ in range(6)]
     n_rounds_with_tears = sum(1 for r in res if r.new_tears)
     assert n_rounds_with_tears > 0 and len(calls) >= n_rounds_with_tears
+
+
+def test_a_jump_in_the_response_is_pinned_by_the_bracket_not_repeated():
+    # f = x - H(x) jumping across zero at x = -1000 Pa (no root): once the bracket around the jump is
+    # narrower than volume_tol x abs_tol (1 Pa) the pressure is pinned; a small update with an unbalanced volume never makes
+    # the loop evaluate the same point again
+    from adapters.coupling.loop import Bracket
+    b = Bracket(1, -1e7, 1e7)
+    f = lambda x: np.where(x < -1000.0, -5e4, 5e4)
+    x = np.array([0.0])
+    seen = []
+    for _ in range(60):
+        b.update(x, f(x))
+        seen.append(float(x[0]))
+        if b.width()[0] <= 1.0:
+            break
+        x = b.step(x, x - f(x), 1e-3, np.array([True]))
+    assert b.width()[0] <= 1.0 and b.lo[0] <= -1000.0 <= b.hi[0]
+    assert len(set(seen)) == len(seen)

@@ -62,6 +62,7 @@ class IncrementResult:
     p_mech: np.ndarray | None = None   # (C,) relative pressure the mechanics carried [Pa]
     volume_residual: float = 0.0       # largest cluster volume residual of the accepted iterate [-]
     verified: bool = True              # the accepted iterate passed the update, volume and quasi-static tests
+    pinned: bool = False               # some cluster was accepted on a bracket narrower than volume_tol x abs_tol
 
 
 class Bracket:
@@ -80,6 +81,7 @@ class Bracket:
     """
 
     def __init__(self, m: int, lo: float = -np.inf, hi: float = np.inf):
+        self.bounds = (float(lo), float(hi))
         self.lo = np.full(m, float(lo))
         self.hi = np.full(m, float(hi))
         self.f_lo = np.full(m, np.nan)
@@ -88,6 +90,12 @@ class Bracket:
 
     def update(self, x: np.ndarray, f: np.ndarray) -> None:
         for j in range(len(x)):
+            # a sign against the bracket (f > 0 below lo, f <= 0 above hi): f is not monotone here (the
+            # wet set or the contacts changed between the evaluations), so the far end is not trusted
+            if f[j] > 0 and x[j] < self.lo[j]:
+                self.lo[j], self.f_lo[j] = self.bounds[0], np.nan
+            elif f[j] <= 0 and x[j] > self.hi[j]:
+                self.hi[j], self.f_hi[j] = self.bounds[1], np.nan
             if f[j] > 0 and x[j] <= self.hi[j]:
                 self.hi[j], self.f_hi[j] = x[j], f[j]
                 if self.side[j] == 1 and np.isfinite(self.f_lo[j]):
@@ -98,6 +106,20 @@ class Bracket:
                 if self.side[j] == -1 and np.isfinite(self.f_hi[j]):
                     self.f_hi[j] *= 0.5
                 self.side[j] = -1
+
+    def width(self) -> np.ndarray:
+        """hi - lo per cluster once both signs are known there, else inf [Pa]."""
+        closed = np.isfinite(self.f_lo) & np.isfinite(self.f_hi)
+        return np.where(closed, self.hi - self.lo, np.inf)
+
+    def step(self, x: np.ndarray, hx: np.ndarray, omega: float, which: np.ndarray) -> np.ndarray:
+        """A new iterate for the clusters ``which``: the bracket's midpoint where it is closed, else a
+        relaxation step x + omega (H - x) (which overshoots with a stiff gain, and so closes it)."""
+        out = np.array(x, dtype=float)
+        closed = np.isfinite(self.f_lo) & np.isfinite(self.f_hi)
+        for j in np.nonzero(which)[0]:
+            out[j] = 0.5 * (self.lo[j] + self.hi[j]) if closed[j] else x[j] + omega * (hx[j] - x[j])
+        return self.safeguard(out, x)
 
     def safeguard(self, x: np.ndarray, x_cur: np.ndarray | None = None) -> np.ndarray:
         x = np.array(x, dtype=float)
@@ -349,12 +371,22 @@ class IncrementLoop:
             # the update alone is no proof: the first step of a round is a plain relaxation (its size says
             # nothing), and the mechanics must have carried these very pressures with a volume balance
             # that closes (verified), quasi-statically
-            verified = ok and k > 0 and (rho.max(initial=0.0) <= self.cp["volume_tol"])
+            balanced = rho <= self.cp["volume_tol"]
+            # where the DEM's response jumps (a contact switching, a grain snapping) f = x - H may change
+            # sign with no root: a bracket narrower than volume_tol x abs_tol (1 Pa by default) pins the
+            # pressure there (what is left is the jump, not an error of the iteration)
+            pinned = bracket.width() <= self.cp["volume_tol"] * self.cp["abs_tol"]
+            verified = ok and k > 0 and bool(np.all(balanced | pinned))
+            if ok and k > 0 and not verified:
+                # the update is small but the volume does not balance yet: never evaluate the same point
+                # again, step on the bracket (or towards H if it is still open)
+                x_new = bracket.step(x, hx, self.cp["relaxation"], ~(balanced | pinned))
             residuals.append(rel)
             vol_residuals.append(float(rho.max(initial=0.0)))
             k += 1
             total += 1
             if verified:
+                pinned_any = bool(np.any(~balanced & pinned))
                 self._check_quasi_static(st, n_new)
                 # the mechanics carried x: its uniform part is the accepted cluster pressure, the flow's
                 # deviation from its cluster mean (for these very widths) is the rest
@@ -386,7 +418,7 @@ class IncrementLoop:
         self.p_channel = pc
         self.p_nodal = p_nodal
         return IncrementResult(dt, st, pc.copy(), p_nodal.copy(), torn.copy(), n_new, total, residuals, p_mech=p_mech,
-                               volume_residual=vol_residuals[-1])
+                               volume_residual=vol_residuals[-1], pinned=pinned_any)
 
     def bracket(self, m: int) -> Bracket:
         """A fresh per-cluster bracket within the admissible pressures p_a -+ gamma cos(Theta) / h_closed."""
@@ -406,7 +438,8 @@ class IncrementLoop:
         pressure x_j the mechanics carried by the compression K_l dV / V_j of a volume mismatch dV, so
         dV_j = V_j |H_j - x_j| / K_l, set against the motion M_j of the first evaluation of the round
         (the walls moving under the previous pressure: the scale of what the coupling has to balance;
-        taken once per round so that an iterate squeezing every channel shut cannot inflate it).
+        taken once per round so that an iterate squeezing every channel shut cannot inflate it) plus
+        V_j abs_tol / K_l (so that an increment whose walls hardly move is held to abs_tol in pressure).
         Dimensionless: 1e-3 means the partners disagree on 0.1% of the volume that moved.
         """
         if m == 0:
@@ -414,7 +447,9 @@ class IncrementLoop:
         sel = lab >= 0
         V = np.bincount(lab[sel], weights=(self.area * width)[sel], minlength=m)
         dV = V * np.abs(hx - x) / self.K_l
-        return dV / (motion + 1e-12 * V + 1e-300)
+        # floor: the compression of an abs_tol change of pressure (an increment whose walls hardly move
+        # must still balance to ~volume_tol x abs_tol in pressure)
+        return dV / (motion + V * self.cp["abs_tol"] / self.K_l + 1e-300)
 
     def _check_quasi_static(self, st, n_new):
         """An accepted increment must be quasi-static: the non-affine kinetic energy of the grains below

@@ -30,7 +30,8 @@ def run(tmp_path, extra, case="gs094"):
     check_scene_effects(c)
     s = run_case(c)
     with h5py.File(tmp_path / c.name / "history.h5") as f:
-        h = {k: f[k][()] for k in ("stress", "p_mean", "p_min", "verified", "volume_residual", "kinetic", "elastic")}
+        h = {k: f[k][()] for k in ("stress", "p_mean", "p_min", "verified", "volume_residual", "kinetic", "elastic",
+                                   "pinned")}
     return c, s, h
 
 
@@ -39,7 +40,8 @@ def assert_trustworthy(c, s, h):
     assert s["unconverged_increments"] == 0 and np.all(h["verified"] == 1)
     for k in ("stress", "p_mean"):
         assert np.all(np.isfinite(h[k])), k
-    assert np.all(h["volume_residual"] <= c["coupling"]["volume_tol"])
+    # balanced, or pinned by a bracket narrower than volume_tol x abs_tol (a jump of the response)
+    assert np.all((h["volume_residual"] <= c["coupling"]["volume_tol"]) | (h["pinned"] == 1))
     assert s["kinetic_to_elastic_max"] <= c["mechanics"]["ke_ratio_max"]
     # admissible: no cluster pressure beyond the liquid's bulk modulus, no stress beyond the solid's
     assert np.nanmax(np.abs(h["p_mean"])) < c["material"]["K_l"]
