@@ -81,9 +81,6 @@ def test_channels_closing_to_zero(tmp_path):
     assert_trustworthy(c, s, h)
 
 
-@pytest.mark.xfail(strict=True, raises=FloatingPointError, reason="known defect (docs/coupling.md): after ~80 of 192 "
-                   "channels tear, a wet pocket enclosed by cracks has a compressibility ~1e-15 of its conductance "
-                   "and the flow matrix is numerically singular (AMG-CG stalls, LU finds an exact zero pivot)")
 def test_complete_fracture_ends_the_test_with_every_increment_verified(tmp_path):
     # a weak liquid film (gamma cos theta / 100) tears early: the test must reach bulk fracture
     c, s, h = run(tmp_path, FAST + ["material.gamma_cos_theta=0.032", "mechanics.max_strain=0.02"])
