@@ -1,12 +1,24 @@
 """Solver subprocesses: started and stopped by the adapters, never outliving the run.
 
-- each child gets PR_SET_PDEATHSIG = SIGKILL, so it dies with the coordinator even on SIGKILL;
+- each child gets PR_SET_PDEATHSIG = SIGKILL, so it dies with the coordinator even on SIGKILL, and its
+  own session, so a Ctrl-C on the terminal reaches the coordinator only (which then stops it);
 - every live child is registered and killed at interpreter exit;
-- data go through named pipes in a private temporary directory (mode 0700): no port is opened.
+- data go through named pipes in a private temporary directory (mode 0700): no port is opened. The
+  directory holds an ``owner`` file (pid and start time of the coordinator): :func:`clean_stale_dirs`
+  removes the directories whose owner is gone (a coordinator killed with SIGKILL cannot remove its own).
+
+Watchdog: every exchange with a solver runs inside ``proc.call(name)`` with a deadline [s]
+  deadline = watchdog.timeout_s                                   if that key is > 0, else
+           = max(watchdog.min_s, watchdog.cost_factor * t_max(name))  once the call has been measured,
+           = watchdog.startup_s                                   for the first call and the start-up,
+t_max(name) being the longest measured duration of that call of that solver. Reads and writes wait
+with select() against it; a miss kills the solver and raises :class:`SolverTimeout` naming the solver
+and the call (a stopped or wedged solver cannot block the run).
 """
 from __future__ import annotations
 
 import atexit
+import contextlib
 import ctypes
 import os
 import shutil
@@ -36,7 +48,54 @@ class SolverDied(RuntimeError):
     """The solver process ended or reported an error; the message says which and why."""
 
 
+class SolverTimeout(SolverDied):
+    """A solver call missed its watchdog deadline; the solver has been killed."""
+
+
+_WATCH: dict = {}
+
+
+def configure_watchdog(settings: dict) -> None:
+    """Set the watchdog keys (the case's ``[watchdog]`` table: timeout_s, cost_factor, min_s, startup_s)."""
+    _WATCH.clear()
+    _WATCH.update({k: float(settings[k]) for k in ("timeout_s", "cost_factor", "min_s", "startup_s")})
+
+
+def _watch() -> dict:
+    if not _WATCH:                       # adapters used on their own: the defaults of cases/defaults.toml
+        from workflow.config import load_schema
+        configure_watchdog({k: f.default for k, f in load_schema()["watchdog"].items()})
+    return _WATCH
+
+
+OWNER = "owner"
+
+
+def _start_time(pid: int) -> str | None:
+    """Start time of a process (clock ticks since boot, /proc/<pid>/stat field 22), None if it is gone."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return text.rsplit(")", 1)[1].split()[19]
+
+
+def clean_stale_dirs() -> list[Path]:
+    """Remove the solver directories (``hottear-*`` in the temporary folder) whose owner is gone."""
+    removed = []
+    for d in Path(tempfile.gettempdir()).glob("hottear-*"):
+        try:
+            pid, start = (d / OWNER).read_text().split()
+        except (OSError, ValueError):
+            continue                         # not ours to judge (no owner file)
+        if _start_time(int(pid)) != start:
+            shutil.rmtree(d, ignore_errors=True)
+            removed.append(d)
+    return removed
+
+
 def _die_with_parent():
+    os.setsid()
     try:
         libc = ctypes.CDLL("libc.so.6", use_errno=True)
         libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
@@ -50,6 +109,12 @@ class SolverProcess:
     def __init__(self, name: str, argv_fn, cwd: Path | None = None, env: dict | None = None):
         self.name = name
         self.dir = Path(tempfile.mkdtemp(prefix=f"hottear-{name}-"))
+        (self.dir / OWNER).write_text(f"{os.getpid()} {_start_time(os.getpid())}\n")
+        self.costs: dict[str, float] = {}     # longest measured duration of each call [s]
+        self._deadline: float | None = None
+        self._call_name = "start"
+        self._budget = 0.0
+        self._how = ""
         self.to_child = self.dir / "in.fifo"
         self.from_child = self.dir / "out.fifo"
         os.mkfifo(self.to_child, 0o600)
@@ -75,9 +140,42 @@ class SolverProcess:
             else:
                 self.rfd = fd
 
+    def deadline_for(self, call: str) -> tuple[float, str]:
+        """Deadline of ``call`` [s] and how it was set."""
+        w = _watch()
+        if w["timeout_s"] > 0:
+            return w["timeout_s"], "watchdog.timeout_s"
+        if call in self.costs:
+            t = max(w["min_s"], w["cost_factor"] * self.costs[call])
+            return t, (f"max(watchdog.min_s, watchdog.cost_factor x the longest measured {call!r}, "
+                       f"{self.costs[call]:.3g} s)")
+        return w["startup_s"], "watchdog.startup_s (first call, not yet measured)"
+
+    @contextlib.contextmanager
+    def call(self, name: str):
+        """One exchange with the solver under the watchdog; records its duration when it succeeds."""
+        import time
+        budget, self._how = self.deadline_for(name)
+        t0 = time.monotonic()
+        self._deadline, self._call_name, self._budget = t0 + budget, name, budget
+        try:
+            yield
+        finally:
+            self._deadline = None
+        self.costs[name] = max(self.costs.get(name, 0.0), time.monotonic() - t0)
+
+    def _missed(self):
+        import time
+        if self._deadline is not None and time.monotonic() > self._deadline:
+            name, budget, how = self._call_name, self._budget, self._how
+            self.kill()
+            raise SolverTimeout(f"{self.name}: the {name!r} call got no answer within its deadline of {budget:.3g} s "
+                                f"({how}); the solver was killed")
+
     def _open_watching(self, path: Path, flags: int) -> int:
         import time
-        deadline = time.monotonic() + 120.0
+        budget, self._how = self.deadline_for("start")
+        deadline = time.monotonic() + budget
         while True:
             try:
                 return os.open(path, flags | os.O_NONBLOCK) if flags == os.O_WRONLY else \
@@ -88,7 +186,9 @@ class SolverProcess:
             if self.proc.poll() is not None:
                 raise SolverDied(self.failure_text())
             if time.monotonic() > deadline:
-                raise SolverDied(f"{self.name}: did not open its pipes within 120 s\n{self.tail()}")
+                self.kill()
+                raise SolverTimeout(f"{self.name}: the 'start' call did not open its pipes within {budget:.3g} s "
+                                    f"({self._how}); the solver was killed")
             time.sleep(0.005)
 
     def _open_read(self, path: Path) -> int:
@@ -96,15 +196,26 @@ class SolverProcess:
         return os.open(path, os.O_RDONLY | os.O_NONBLOCK)
 
     def write(self, data: bytes) -> None:
-        if self.wfd is not None:
-            os.set_blocking(self.wfd, True)
+        """Write all of ``data``; waits for the pipe with select() so the watchdog can end a stuck call."""
+        import select
+        if self.wfd is None:
+            raise SolverDied(self.failure_text())
+        os.set_blocking(self.wfd, False)
         view = memoryview(data)
         while view:
-            try:
-                n = os.write(self.wfd, view)
-            except BrokenPipeError:
-                raise SolverDied(self.failure_text()) from None
-            view = view[n:]
+            _, ready, _ = select.select([], [self.wfd], [], 0.5)
+            if ready:
+                try:
+                    n = os.write(self.wfd, view)
+                except BlockingIOError:
+                    n = 0
+                except BrokenPipeError:
+                    raise SolverDied(self.failure_text()) from None
+                view = view[n:]
+                continue
+            if self.proc.poll() is not None:
+                raise SolverDied(self.failure_text())
+            self._missed()
 
     def read(self, nbytes: int, timeout: float | None = None) -> bytes:
         """Read exactly nbytes; raise SolverDied if the child exits first (or after ``timeout`` s)."""
@@ -129,6 +240,7 @@ class SolverProcess:
                 raise SolverDied(self.failure_text())
             if deadline is not None and time.monotonic() > deadline:
                 raise SolverDied(f"{self.name}: no answer within {timeout} s\n{self.tail()}")
+            self._missed()
             if ready:            # EOF while the writer is not (yet) connected: wait a little
                 time.sleep(0.0005)
         return b"".join(chunks)
@@ -159,7 +271,8 @@ class SolverProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
-        self._log.close()
+        if not self._log.closed:
+            self._log.close()
         shutil.rmtree(self.dir, ignore_errors=True)
         _LIVE.discard(self)
 
@@ -170,6 +283,7 @@ class SolverProcess:
 
 
 @atexit.register
-def _kill_all() -> None:
+def kill_all() -> None:
+    """Kill every live solver process (and remove its directory)."""
     for p in list(_LIVE):
         p.kill()

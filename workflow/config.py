@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +44,11 @@ class Field:
         return f"{self.section}.{self.name}"
 
     def allowed(self) -> str:
+        text = self.bounds()
+        return f"{_kind(self.default)}{' ' + text if text else ''}"
+
+    def bounds(self) -> str:
+        """The bounds and choices in words, without the kind ("> 0 and < 1")."""
         parts = []
         if self.choices is not None:
             parts.append("one of " + ", ".join(repr(c) for c in self.choices))
@@ -54,21 +60,23 @@ class Field:
             parts.append(f"< {self.lt:g}")
         if self.max is not None:
             parts.append(f"<= {self.max:g}")
-        kind = _kind(self.default)
-        text = " and ".join(parts)
-        return f"{kind}{' ' + text if text else ''}"
+        return " and ".join(parts)
 
     def check(self, value: Any) -> Any:
         """Return the value (ints widened to floats where a float is declared) or raise CaseError."""
         where = f"{self.key} = {value!r}"
         if isinstance(self.default, list):
             if not isinstance(value, list):
-                raise CaseError(f"{where}: expected a list of {self.allowed()}")
+                elem = _kind(self.default[0]) if self.default else ("string" if self.choices else "number")
+                raise CaseError(f"{where}: expected a list of {elem}s{' ' + self.bounds() if self.bounds() else ''}")
             if self.length is not None and len(value) != self.length:
                 raise CaseError(f"{where}: expected {self.length} entries, got {len(value)}")
             elem = self.default[0] if self.default else (0.0 if self.choices is None else "")
             return [self._scalar(v, elem, where) for v in value]
         return self._scalar(value, self.default, where)
+
+    def _b(self) -> str:
+        return " " + self.bounds() if self.bounds() else ""
 
     def _scalar(self, value: Any, like: Any, where: str) -> Any:
         if isinstance(like, bool):
@@ -76,16 +84,16 @@ class Field:
                 raise CaseError(f"{where}: expected true or false")
         elif isinstance(like, int):
             if isinstance(value, bool) or not isinstance(value, int):
-                raise CaseError(f"{where}: expected an integer {self.allowed()}")
+                raise CaseError(f"{where}: expected an integer{self._b()}")
         elif isinstance(like, float):
             if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise CaseError(f"{where}: expected a number {self.allowed()}")
+                raise CaseError(f"{where}: expected a number{self._b()}")
             value = float(value)
             if not math.isfinite(value):
-                raise CaseError(f"{where}: expected a finite number {self.allowed()}")
+                raise CaseError(f"{where}: expected a finite number{self._b()}")
         elif isinstance(like, str):
             if not isinstance(value, str):
-                raise CaseError(f"{where}: expected a string {self.allowed()}")
+                raise CaseError(f"{where}: expected a string{self._b()}")
         if self.choices is not None and value not in self.choices:
             raise CaseError(f"{where}: allowed values are {', '.join(repr(c) for c in self.choices)}")
         if not isinstance(value, (bool, str)):
@@ -143,12 +151,25 @@ def parse_override(text: str) -> tuple[str, Any]:
     if "=" not in text:
         raise CaseError(f"override {text!r}: expected section.key=value")
     key, value = text.split("=", 1)
-    key = key.strip()
+    key, value = key.strip(), value.strip()
     try:
-        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
-        parsed = value.strip()
+        parsed = tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError as exc:
+        if value[:1] in "[{\"'" and value:
+            raise CaseError(f"{key} = {value}: not a valid TOML value ({exc})") from None
+        parsed = value
     return key, parsed
+
+
+_OVERRIDE_START = re.compile(r"\s+(?=[A-Za-z_][A-Za-z0-9_]*\.[A-Za-z0-9_]+\s*=)")
+
+
+def split_overrides(items) -> list[str]:
+    """``section.key=value`` items from command-line words: a value may hold spaces or quotes (the shell
+    and make split ``geometry.box=[3e-4, 3e-4, 3e-4]`` into three words); a new item starts only at a
+    word that begins with ``section.key=``."""
+    text = " ".join(items).strip()
+    return [t for t in _OVERRIDE_START.split(text) if t] if text else []
 
 
 def build_case(values: dict, overrides: list[str] | tuple = (), name: str = "case",
@@ -178,6 +199,10 @@ def build_case(values: dict, overrides: list[str] | tuple = (), name: str = "cas
         case[section] = {n: copy.deepcopy(merged[section].get(n, f.default)) for n, f in fields.items()}
     case.name = name
     _check_consistency(case)
+    from .guards import check_output_directory, check_semantics
+    check_output_directory(values.get("output", {}).get("directory") if isinstance(values.get("output"), dict) else None,
+                           case["output"]["directory"])
+    check_semantics(case)
     return case
 
 
@@ -209,14 +234,23 @@ FACES = ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max")
 
 
 def load_case(name_or_path: str | Path, overrides: list[str] | tuple = ()) -> Case:
+    from .rundir import check_name
     path = Path(name_or_path)
-    if not path.suffix:
+    if path.suffix != ".toml":
+        why = check_name(str(name_or_path))
+        if why is not None:
+            raise CaseError(f"case {str(name_or_path)!r}: {why} (or give the path of a .toml file)")
         path = CASES_DIR / f"{name_or_path}.toml"
+    elif (why := check_name(path.stem)) is not None:
+        raise CaseError(f"case file {str(name_or_path)!r}: its name {path.stem!r} names the result folder, {why}")
     if not path.is_file():
         known = sorted(p.stem for p in CASES_DIR.glob("*.toml") if p.stem != "defaults")
         raise CaseError(f"case {str(name_or_path)!r} not found: known cases are {', '.join(known)}")
     try:
-        values = tomllib.loads(path.read_text())
+        values = tomllib.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise CaseError(f"{path.name}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start}); "
+                        f"case files are UTF-8 TOML") from None
     except tomllib.TOMLDecodeError as exc:
         raise CaseError(f"{path.name}: not valid TOML ({exc})") from None
     return build_case(values, overrides, name=path.stem)

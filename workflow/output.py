@@ -4,7 +4,6 @@ Everything is written into ``results/<case>/`` as soon as it exists, so a run th
 """
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -21,15 +20,9 @@ def result_dir(case) -> Path:
 
 
 def write_json(path: Path, data: dict) -> None:
-    path.write_text(json.dumps(data, indent=2, sort_keys=True, default=_jsonable) + "\n")
-
-
-def _jsonable(x):
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    raise TypeError(type(x))
+    """Strict JSON (NaN/Infinity become null, listed under ``non_finite``), written atomically."""
+    from .rundir import dumps_strict, write_atomic
+    write_atomic(path, dumps_strict(data))
 
 
 def write_geometry_h5(path: Path, ms) -> None:

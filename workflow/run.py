@@ -1,20 +1,27 @@
 """Run one case through its stages: SM -> (scene: flow / mechanics / coupling) -> outputs.
 
-Outputs go to results/<case>/ as each stage finishes; a failure writes summary.json with
-``status = "failed"`` and the error, keeps everything written so far, and exits non-zero.
+A run writes into results/<case>.partial/ (summary.json with ``status = "running"`` from the start)
+and that folder replaces results/<case>/ when the run ends: ``ok``, ``failed`` (the error in the
+summary, everything written so far kept, exit 1) or ``interrupted`` (SIGTERM/SIGINT: the history so
+far, exit 128 + signal). workflow/rundir.py has the folders, the lock and the signals.
 """
 from __future__ import annotations
 
+import os
+import shutil
 import sys
 import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
-from .config import Case, CaseError
+from .config import Case, CaseError, split_overrides
 from .modules import Modules
+from .guards import check_microstructure
 from .output import (RunLog, plot_network, result_dir, write_geometry_h5, write_grains_vtu, write_json,
                      write_network_xdmf)
+from .rundir import Interrupted, RunBusy, RunDir, interrupts_raise, signals_deferred
 from .scenes import REQUIRED_EFFECTS, scene_runner
 
 
@@ -25,6 +32,8 @@ class Context:
     modules: Modules
     out: Path
     log: RunLog
+    progress: Callable = lambda **figures: None    # progress(increments=..., ...) rewrites summary.json
+    restart: object = None                         # workflow.checkpoint.Restart of a resumed run
 
 
 def check_scene_effects(case: Case) -> None:
@@ -36,14 +45,49 @@ def check_scene_effects(case: Case) -> None:
     scene_runner(kind)   # fails early for a kind with no implementation
 
 
-def run_case(case: Case) -> dict:
+def run_case(case: Case, resume: bool = False) -> dict:
+    """Run ``case`` in a fresh folder (``<root>/<case>.partial/``) renamed onto ``<root>/<case>/`` when it
+    ends, under the case's lock (workflow/rundir.py); ``resume`` continues from the checkpoint of an
+    unfinished or interrupted run instead (workflow/checkpoint.py)."""
     check_scene_effects(case)
+    rd = RunDir(case["output"]["directory"], case.name)
+    rd.acquire()                                  # RunBusy: another live run of this case
+    try:
+        with interrupts_raise():
+            return _run(case, rd, resume)
+    finally:
+        rd.release()
+
+
+def _run(case: Case, rd: RunDir, resume: bool) -> dict:
+    from adapters.process import clean_stale_dirs, configure_watchdog, kill_all
+    from .checkpoint import prepare_resume
     from .solidification import solidify
     t0 = time.perf_counter()
-    out = result_dir(case)
-    (out / "traceback.txt").unlink(missing_ok=True)      # from an earlier failed run of this case
+    removed = clean_stale_dirs()
+    left = rd.leftover()
+    restart = prepare_resume(case, rd) if resume else None      # CaseError when there is nothing to resume
+    if restart is None:
+        rd.fresh()
+    out = rd.work
     log = RunLog(case, out)
-    summary: dict = {"case": case.name, "scene": case["scene"]["kind"], "status": "running"}
+    log.say(f"writing into {out}; renamed onto {rd.final} when the run ends")
+    for d in removed:
+        log.say(f"removed the temporary folder {d} of a coordinator that is gone")
+    if left is not None and restart is None:
+        log.say(f"removed the unfinished run of pid {left.get('pid', '?')} that was left in {out}")
+    summary: dict = {"case": case.name, "scene": case["scene"]["kind"], "status": "running", "pid": os.getpid(),
+                     "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "final_dir": str(rd.final)}
+    if restart is not None:
+        summary["resumed_from_increment"] = restart.increment
+        log.say(f"resuming from the checkpoint at increment {restart.increment} ({restart.source})")
+    write_json(out / "summary.json", summary)
+
+    def progress(**figures) -> None:
+        summary.update(figures)
+        write_json(out / "summary.json", summary)
+
+    configure_watchdog(case["watchdog"])
     modules = None
     try:
         ms = solidify(case)
@@ -51,6 +95,7 @@ def run_case(case: Case) -> dict:
         log.say(f"SM: {ms.tess.n_grains} grains, {len(ms.channels.half_width)} channels, gs = {ms.solid.gs:.4f} "
                 f"at T = {ms.solid.temperature_K:.2f} K, mean h = {ms.channels.half_width.mean() * 1e6:.3f} um "
                 f"({ms.wall_s:.2f} s)")
+        check_microstructure(case, ms)
         write_geometry_h5(out / "geometry.h5", ms)
         h_tri = ms.channels.half_width[ms.network.tri_channel]
         write_network_xdmf(out / "network.xdmf", ms.network, {"half_width_m": h_tri,
@@ -61,9 +106,16 @@ def run_case(case: Case) -> dict:
             plot_network(out / "channels.png", ms.network, case["geometry"]["box"], h_tri * 1e6, "h [um]",
                          f"Channel half-width, gs = {ms.solid.gs:.3f}")
         modules = Modules(case, ms)
-        ctx = Context(case, ms, modules, out, log)
+        ctx = Context(case, ms, modules, out, log, progress=progress, restart=restart)
         summary.update(scene_runner(case["scene"]["kind"])(ctx))
         summary["status"] = "ok"
+        shutil.rmtree(out / "checkpoint", ignore_errors=True)     # nothing left to resume
+    except Interrupted as exc:
+        kill_all()                    # the solvers' state is in the last checkpoint: no graceful quit
+        summary["status"] = "interrupted"
+        summary["error"] = f"Interrupted: {exc}"
+        log.say(f"INTERRUPTED: {exc} after {summary.get('increments', 0)} increments")
+        raise
     except BaseException as exc:
         summary["status"] = "failed"
         summary["error"] = f"{type(exc).__name__}: {exc}"
@@ -71,16 +123,18 @@ def run_case(case: Case) -> dict:
         (out / "traceback.txt").write_text(traceback.format_exc())
         raise
     finally:
-        if modules is not None:
-            summary["solvers_started"] = list(modules.started)
-            modules.close()
-        summary["wall_s"] = time.perf_counter() - t0
-        mono = case["coupling"]["scheme"] == "monolithic" and case["effects"]["deformation"]
-        summary["solvers"] = {
-            "flow": ("monolithic" if mono else case["flow"]["solver"]) if case["effects"]["flow"] else None,
-            "mechanics": ("reference" if mono else case["mechanics"]["solver"]) if case["effects"]["deformation"] else None}
-        write_json(out / "summary.json", summary)
-        log.say(f"end case {case.name}: {summary['status']} in {summary['wall_s']:.2f} s")
+        with signals_deferred():
+            if modules is not None:
+                summary["solvers_started"] = list(modules.started)
+                modules.close()
+            summary["wall_s"] = time.perf_counter() - t0
+            mono = case["coupling"]["scheme"] == "monolithic" and case["effects"]["deformation"]
+            summary["solvers"] = {
+                "flow": ("monolithic" if mono else case["flow"]["solver"]) if case["effects"]["flow"] else None,
+                "mechanics": ("reference" if mono else case["mechanics"]["solver"]) if case["effects"]["deformation"] else None}
+            write_json(out / "summary.json", summary)
+            log.say(f"end case {case.name}: {summary['status']} in {summary['wall_s']:.2f} s -> {rd.final}")
+            rd.finish()
     return summary
 
 
@@ -93,6 +147,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("case")
     r.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="KEY=VALUE",
                    help="override case values, e.g. geometry.n_grains=100")
+    r.add_argument("--resume", action="store_true",
+                   help="continue the unfinished or interrupted run of the case from its last checkpoint")
     c = sub.add_parser("check", help="validate a case file without running it")
     c.add_argument("case")
     c.add_argument("--set", dest="overrides", nargs="*", default=[])
@@ -106,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.cmd == "compare":
         from .compare import main as compare
-        return compare(args.case, [o for item in args.overrides for o in item.split()])
+        return compare(args.case, split_overrides(args.overrides))
     try:
         if args.cmd == "fig4":
             from .fig4 import main as fig4
@@ -114,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.cmd == "fig8":
             from .fig8 import main as fig8
             return fig8(args.overrides)
-        overrides = [o for item in args.overrides for o in item.split()]
+        overrides = split_overrides(args.overrides)
         case = load_case(args.case, overrides)
         check_scene_effects(case)
         if args.cmd == "check":
@@ -124,7 +180,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     try:
-        summary = run_case(case)
+        summary = run_case(case, resume=getattr(args, "resume", False))
+    except (RunBusy, CaseError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except Interrupted as exc:
+        print(f"interrupted: case {case.name} {exc}; the history so far and the last checkpoint are in "
+              f"{Path(case['output']['directory']) / case.name}/ (continue: make case CASE={case.name} RESUME=1)",
+              file=sys.stderr)
+        return 128 + exc.signum
     except Exception as exc:  # the log and summary.json already say what happened
         print(f"error: case {case.name} failed: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1

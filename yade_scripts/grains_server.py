@@ -17,6 +17,8 @@ Discrete model (docs/deformation.md gives the equations in full):
   * Ludwik relaxation of a compressed contact over an increment dt (n = 0):
     d(delta_e)/dt = -d (k_n delta_e / (A k_s))^(1/m), integrated exactly, delta_vp += the relaxed part.
 - supports: blocked degrees of freedom per grain (rollers), imposed velocities on the pulled grains.
+Commands: setup, advance, save/restore (in memory, within an increment), dump/load (a checkpoint file:
+Omega.save/load of the scene plus the server's torn set and clock), quit.
 """
 import argparse
 import os
@@ -318,10 +320,24 @@ class Scene:
         self.O.saveTmp("increment")
         self.saved = (self.torn.copy(), self.time)
 
+    def dump(self, path):
+        """Checkpoint: the whole YADE scene to ``path`` (binary boost archive), our numbers returned."""
+        self.O.save(path)
+        return [self.torn.copy(), np.array(self.time)]
+
+    def load(self, path, torn, clock):
+        self.O.load(path)
+        self.torn, self.time = torn.astype(bool).copy(), float(clock)
+        self.refresh()
+
     def restore(self):
         self.O.loadTmp("increment")
         self.torn, self.time = self.saved[0].copy(), self.saved[1]
         self.refresh()
+
+
+def _text(a):
+    return bytes(a.astype(np.uint8)).decode()
 
 
 def main():
@@ -356,6 +372,11 @@ def main():
                 send("ok", scene.advance(p, torn, ctrl[0], ctrl[1], ctrl[2]))
             elif word == "save":
                 scene.save()
+                send("ok")
+            elif word == "dump":
+                send("ok", scene.dump(_text(arrs[0])))
+            elif word == "load":
+                scene.load(_text(arrs[0]), arrs[1], float(arrs[2]))
                 send("ok")
             elif word == "restore":
                 scene.restore()

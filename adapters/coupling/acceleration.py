@@ -29,6 +29,29 @@ class Accelerator:
     def next(self, x: np.ndarray, hx: np.ndarray) -> np.ndarray:
         raise NotImplementedError  # pragma: no cover
 
+    _STATE: tuple = ()      # the attributes that carry over from one increment to the next
+
+    def checkpoint_state(self) -> dict:
+        """What the accelerator has learnt, as plain arrays and numbers (None where unset)."""
+        out = {}
+        for name in self._STATE:
+            v = getattr(self, name, None)
+            out[name] = [list(map(np.copy, item)) if isinstance(item, tuple) else np.copy(item) for item in v] \
+                if isinstance(v, list) else (None if v is None else np.copy(v))
+        return out
+
+    def restore_state(self, d: dict) -> None:
+        for name in self._STATE:
+            v = d[name]
+            if name == "old_V":
+                v = [(np.array(V), np.array(W)) for V, W in v]
+            elif isinstance(v, list):
+                v = [np.array(a) for a in v]
+            elif v is not None:
+                v = np.array(v)
+                v = float(v) if v.ndim == 0 else v
+            setattr(self, name, v)
+
 
 class ConstantRelaxation(Accelerator):
     name = "constant"
@@ -39,6 +62,7 @@ class ConstantRelaxation(Accelerator):
 
 class Aitken(Accelerator):
     name = "aitken"
+    _STATE = ("w", "r_old")
 
     def start_increment(self):
         # start from the last factor found (bounded by the initial one): for a stiff problem it is the
@@ -60,6 +84,7 @@ class Aitken(Accelerator):
 
 class IQNILS(Accelerator):
     name = "iqn-ils"
+    _STATE = ("old_V", "V", "W", "r_ref", "hx_ref")
 
     def __init__(self, omega: float = 0.5, reuse: int = 8, eps: float = 1e-3):
         super().__init__(omega)

@@ -297,3 +297,17 @@ class IncrementLoop:
         self.p_channel = hx
         self.p_nodal = p_nodal
         return IncrementResult(dt, st, hx.copy(), p_nodal.copy(), torn.copy(), n_new, total, residuals, p_mech=p_mech)
+
+    # --- checkpoint (workflow/checkpoint.py) ---------------------------------------------------
+    def checkpoint_state(self) -> dict:
+        """The loop's state between increments (plain arrays and numbers), its accelerator's included."""
+        return {"torn": self.torn.copy(), "width": self.width.copy(), "p_channel": self.p_channel.copy(),
+                "p_nodal": None if self.p_nodal is None else self.p_nodal.copy(),
+                "acc": self.acc.checkpoint_state()}
+
+    def restore_state(self, d: dict) -> None:
+        self.torn = np.array(d["torn"], dtype=bool)
+        self.width = np.array(d["width"], dtype=float)
+        self.p_channel = np.array(d["p_channel"], dtype=float)
+        self.p_nodal = None if d["p_nodal"] is None else np.array(d["p_nodal"], dtype=float)
+        self.acc.restore_state(d["acc"])

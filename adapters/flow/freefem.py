@@ -69,9 +69,10 @@ class FreeFemFlow(FlowSolver):
             _arr(problem.p_old), _arr(problem.held.astype(float)), _arr(problem.held_value),
             _arr([BC_CODE[t] for t in problem.bc_type]), _arr(problem.bc_value), _arr(face_areas(self.box)),
         ])
-        self.proc.write(msg)
         n = self.n_nodes
-        raw = self.proc.read(8 + 8 * n + 8 + 32)
+        with self.proc.call("solve" if command == 1.0 else "echo"):   # under the watchdog (adapters/process.py)
+            self.proc.write(msg)
+            raw = self.proc.read(8 + 8 * n + 8 + 32)
         cnt = struct.unpack_from("=q", raw, 0)[0]
         if cnt != n:
             raise SolverDied(f"FreeFEM returned {cnt} pressures for {n} nodes")

@@ -21,6 +21,10 @@ YADE_PY = "/usr/bin/python3"
 YADE_LIB = Path("/usr/lib/x86_64-linux-gnu/yade-double/py")
 
 
+def _text(s: str) -> np.ndarray:
+    return np.frombuffer(s.encode(), dtype=np.uint8).astype(np.int64)
+
+
 class YadeMechanics(MechanicsSolver):
     name = "yade"
 
@@ -48,8 +52,9 @@ class YadeMechanics(MechanicsSolver):
         for a in arrays:
             if np.asarray(a).dtype.kind == "f" and not np.all(np.isfinite(a)):
                 raise FloatingPointError(f"YADE request {word!r}: non-finite input")
-        self.proc.write(wire.pack(word, arrays))
-        reply, arrs = wire.read_message(self.proc.read)
+        with self.proc.call(word):                  # under the watchdog (adapters/process.py)
+            self.proc.write(wire.pack(word, arrays))
+            reply, arrs = wire.read_message(self.proc.read)
         if reply == "error":
             text = bytes(arrs[0].astype(np.uint8)).decode(errors="replace")
             raise SolverDied(f"YADE reported an error in {word!r}: {text}")
@@ -70,6 +75,15 @@ class YadeMechanics(MechanicsSolver):
 
     def save(self):
         self._call("save")
+
+    def dump(self, path: Path) -> dict:
+        """Checkpoint: YADE's scene into ``path`` (Omega.save) and the server's own numbers (returned)."""
+        torn, clock = self._call("dump", [_text(str(path))])
+        return {"torn": torn.astype(bool), "time": clock}
+
+    def load(self, path: Path, d: dict) -> None:
+        """Back to a checkpoint made by :meth:`dump` (after the usual set-up of a fresh process)."""
+        self._call("load", [_text(str(path)), np.asarray(d["torn"], bool), np.asarray(d["time"], float)])
 
     def restore(self):
         self._call("restore")

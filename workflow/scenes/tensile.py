@@ -20,6 +20,8 @@ import numpy as np
 from adapters.coupling import CouplingDiverged, IncrementLoop
 from adapters.mechanics import increment_time
 
+from .. import checkpoint
+from ..guards import check_increment
 from ..output import box_axes, finish_plot, write_network_xdmf
 
 
@@ -57,6 +59,38 @@ def run(ctx) -> dict:
     unstable = 0
     tear_increment = np.full(len(ms.channels.half_width), -1)
     vm_hist, torn_hist = [], []
+    res = None
+    every = case["output"]["checkpoint_every"]
+    if every and not hasattr(loop, "checkpoint_state"):
+        log.say("no checkpoints: the monolithic scheme has none (output.checkpoint_every is ignored)")
+        every = 0
+    diagonal = float(np.linalg.norm(case["geometry"]["box"]))
+
+    def scene_state():          # what a checkpoint keeps of this function's running figures
+        return {"strain": strain, "sigma_max": sigma_max, "eps_at_max": eps_at_max, "init_strain": init_strain,
+                "ke_ratio": ke_ratio, "unstable": unstable, "tear_increment": tear_increment, "vm_hist": vm_hist,
+                "torn_hist": torn_hist, "field_strains": field_strains, "reg": reg, "rows": hist.rows,
+                "res": checkpoint.result_to_dict(res)}
+
+    if ctx.restart is not None:
+        s = ctx.restart.apply(loop, mech)
+        strain, sigma_max, eps_at_max, init_strain = s["strain"], s["sigma_max"], s["eps_at_max"], s["init_strain"]
+        ke_ratio, unstable, tear_increment = list(s["ke_ratio"]), s["unstable"], np.asarray(s["tear_increment"])
+        vm_hist, torn_hist = list(s["vm_hist"]), [np.asarray(t, bool) for t in s["torn_hist"]]
+        field_strains, reg, hist.rows = list(s["field_strains"]), list(s["reg"]), s["rows"]
+        res = checkpoint.result_from_dict(s["res"])
+        bar.update(strain)
+
+    def flush():                # history.h5 after every increment (atomic: temporary file, then rename)
+        extra = {"tear_increment": tear_increment}
+        if vm_hist:
+            extra["grain_von_mises_Pa"] = np.array(vm_hist)
+            extra["torn_channels"] = np.array(torn_hist)
+        tmp = out / ".history.h5.tmp"
+        hist.write(tmp, **extra)
+        if tmp.exists():
+            tmp.replace(out / "history.h5")
+
     try:
         while strain < mech_cfg["max_strain"] - 1e-12:
             dt = min(dt0, (mech_cfg["max_strain"] - strain) / rate)
@@ -96,6 +130,9 @@ def run(ctx) -> dict:
                 init_strain = strain
             if sigma > sigma_max:
                 sigma_max, eps_at_max = sigma, strain
+            flush()
+            ctx.progress(increments=len(hist.rows), final_strain=strain)
+            check_increment(case, strain, sigma, res, ratio, diagonal)     # RunFailed: meaningless from here
             bar.set_postfix_str(f"stress {sigma / 1e6:7.3f} MPa, it {res.iterations}, torn {int(res.torn.sum())}")
             if len(hist.rows) % 10 == 0 or res.new_tears or res.halvings:
                 log.say(f"strain {strain:.4f}: stress {sigma / 1e6:.3f} MPa, mean p {hist.rows[-1]['p_mean'] / 1e6:.3f} MPa, "
@@ -106,13 +143,11 @@ def run(ctx) -> dict:
             if kind == "tensile" and sigma_max > 0 and sigma < fracture_frac * sigma_max and strain > eps_at_max:
                 status = "fractured (stress below fracture_stress_fraction of sigma_max)"
                 break
+            if every and len(hist.rows) % every == 0:
+                checkpoint.write(out, len(hist.rows), case, loop, mech, scene_state(), log)
     finally:
         bar.close()
-        extra = {"tear_increment": tear_increment}
-        if vm_hist:
-            extra["grain_von_mises_Pa"] = np.array(vm_hist)
-            extra["torn_channels"] = np.array(torn_hist)
-        hist.write(out / "history.h5", **extra)
+        flush()
     _write_fields(out, ms, loop, res, strain, name="fields_final", vm=vm_hist[-1] if vm_hist else None,
                   u=mech.grain_displacement(res.state))
     if case["output"]["png"]:
