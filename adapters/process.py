@@ -255,7 +255,8 @@ class SolverProcess:
 
     def failure_text(self) -> str:
         rc = self.proc.poll()
-        return f"{self.name} stopped (exit code {rc}); its last output:\n{self.tail()}"
+        tail = self.tail()
+        return f"{self.name} stopped (exit code {rc})" + (f"; its last output:\n{tail}" if tail else ", with no output")
 
     def close(self, timeout: float = 10.0) -> None:
         for fd in (self.wfd, self.rfd):

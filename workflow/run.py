@@ -190,7 +190,9 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 128 + exc.signum
     except Exception as exc:  # the log and summary.json already say what happened
-        print(f"error: case {case.name} failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        lines = str(exc).splitlines() or [""]
+        more = f" (more in {Path(case['output']['directory']) / case.name}/run.log)" if len(lines) > 1 else ""
+        print(f"error: case {case.name} failed: {type(exc).__name__}: {lines[0]}{more}", file=sys.stderr)
         return 1
     keys = [k for k in summary if isinstance(summary[k], (int, float, str)) and not isinstance(summary[k], bool)]
     for k in keys:

@@ -1,0 +1,83 @@
+"""kill -9 of YADE, FreeFEM or the coordinator at a chosen increment, then --resume: the history is
+bit-identical to that of an uninterrupted run (the run is deterministic; checkpoints every 2 increments)."""
+import os
+import re
+import signal
+import time
+
+import pytest
+
+from .helpers import (final, history, owned_temp_dirs, partial, run, same_history, solver_pid, start, summary,
+                      wait_increments, children)
+
+pytestmark = [pytest.mark.yade, pytest.mark.freefem]
+TIMING = {"wall_s", "sm_wall_s", "pid", "started", "final_dir", "resumed_from_increment", "solvers_started"}
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    d = tmp_path_factory.mktemp("uninterrupted")
+    r = run(d)
+    assert r.returncode == 0, r.stderr
+    return history(final(d)), summary(final(d))
+
+
+def _gone(pid, timeout=5.0):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        try:
+            if open(f"/proc/{pid}/stat").read().split()[2] == "Z":
+                return True
+        except OSError:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.mark.parametrize("victim", ["coordinator", "yade", "freefem"])
+def test_kill9_at_increment_3_then_resume_gives_a_bit_identical_history(tmp_path, reference, victim):
+    p = start(tmp_path)
+    try:
+        wait_increments(tmp_path, p, 3)
+        kids = children(p.pid)
+        os.kill(p.pid if victim == "coordinator" else solver_pid(p.pid, victim), signal.SIGKILL)
+        _, err = p.communicate(timeout=60)
+    finally:
+        p.kill()
+    if victim == "coordinator":
+        assert p.returncode == -signal.SIGKILL
+        assert all(_gone(k) for k in kids)                  # PR_SET_PDEATHSIG took the solvers with it
+        left = summary(partial(tmp_path))
+        assert left["status"] == "running" and left["pid"] == p.pid   # honest: unfinished, and whose
+        assert owned_temp_dirs(p.pid) != []                 # a SIGKILLed coordinator cannot clean up ...
+        other = run(tmp_path, ["mechanics.max_strain=0.007"], resume=True)
+        assert other.returncode == 2
+        assert other.stderr.strip() == (
+            f"error: --resume: mechanics.max_strain = 0.007 but the checkpoint in {partial(tmp_path)} was made "
+            f"with 0.006: resume with the same case and SET values")
+    else:
+        assert p.returncode == 1
+        name = {"yade": "YADE", "freefem": "FreeFEM"}[victim]
+        last = err.strip().splitlines()[-1]
+        assert re.fullmatch(rf"error: case gs094 failed: SolverDied: {name} stopped \(exit code -9\)(, with no output|"
+                            rf"; its last output: \(more in results/gs094/run.log\))", last), last
+        assert summary(final(tmp_path))["status"] == "failed"
+    r = run(tmp_path, resume=True)
+    assert r.returncode == 0, r.stderr
+    assert "resuming from the checkpoint at increment" in r.stderr
+    if victim == "coordinator":
+        assert owned_temp_dirs(p.pid) == []                 # ... the next start removes its pipe folders
+    s = summary(final(tmp_path))
+    assert s["status"] == "ok" and s["resumed_from_increment"] in (2, 4)
+    hist_ref, sum_ref = reference
+    assert same_history(history(final(tmp_path)), hist_ref) == []
+    assert {k: v for k, v in s.items() if k not in TIMING} == {k: v for k, v in sum_ref.items() if k not in TIMING}
+    assert not (final(tmp_path) / "checkpoint").exists()    # an ok run has nothing left to resume
+
+
+def test_resume_without_a_checkpoint_is_refused_in_one_line(tmp_path):
+    r = run(tmp_path, resume=True)
+    assert r.returncode == 2
+    assert r.stderr.strip() == (f"error: --resume: case gs094 has no checkpoint to continue (looked in {partial(tmp_path)} "
+                                f"and in {final(tmp_path)}, which must hold an interrupted or failed run; "
+                                f"output.checkpoint_every > 0 writes them)")
