@@ -1,5 +1,6 @@
 # One-command set-up and runs. Every target installs what it needs first (idempotent).
 #   make case CASE=gs094 [SET="key=value ..."]   run cases/<CASE>.toml -> results/<CASE>/
+#   make case CASE=gs094 RESUME=1                 continue its interrupted or killed run from the last checkpoint
 #   make test                                     the test suite (what CI runs)
 #   make bench                                    speed benchmarks -> results/bench/
 #   make fig4                                     Fig. 4: K Ss^2 against gs with Carman-Kozeny
@@ -13,6 +14,7 @@ DEBS := yade freefem++ libfreefem++
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 CASE ?= smoke
 SET ?=
+RESUME ?=
 
 .PHONY: setup system venv case check test test-slow bench fig4 fig8 compare clean
 
@@ -34,7 +36,7 @@ $(VENV)/.installed: pyproject.toml
 venv: $(VENV)/.installed
 
 case: setup
-	$(PY) -m workflow run $(CASE) $(if $(strip $(SET)),--set $(SET))
+	$(PY) -m workflow run $(CASE) $(if $(strip $(SET)),--set $(SET)) $(if $(filter 1,$(RESUME)),--resume)
 
 check: venv
 	$(PY) -m workflow check $(CASE) $(if $(strip $(SET)),--set $(SET))

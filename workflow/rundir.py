@@ -50,11 +50,11 @@ class Interrupted(BaseException):
 def check_name(name: str) -> str | None:
     """None when ``name`` may name a result folder, else why not (no separators, not only dots)."""
     if "/" in name or "\\" in name or os.sep in name:
-        return "a case name has no path separators"
+        return "a case name may not hold a path separator"
     if not name or set(name) == {"."}:
-        return "a case name is not empty or only dots"
+        return "a case name may not be empty or only dots"
     if not _NAME.match(name):
-        return "a case name is letters, digits, '_', '-', '+' and '.', not starting with '.' or '-'"
+        return "a case name is letters, digits and '_', '-', '+', '.', starting with a letter, digit or '_'"
     return None
 
 
