@@ -120,6 +120,8 @@ def case_json(case) -> str:
 # --- write and read ---------------------------------------------------------------------------------
 def write(out: Path, increment: int, case, loop, mech, scene_state: dict, log=None) -> None:
     """Checkpoint after ``increment`` accepted increments into ``out/checkpoint/``."""
+    import time
+    t0 = time.perf_counter()
     with signals_deferred():
         tmp = out / (DIR + ".tmp")
         if tmp.exists():
@@ -135,7 +137,7 @@ def write(out: Path, increment: int, case, loop, mech, scene_state: dict, log=No
         os.replace(tmp, final)
         shutil.rmtree(old, ignore_errors=True)
     if log is not None:
-        log.say(f"checkpoint after increment {increment} -> {final}")
+        log.say(f"checkpoint after increment {increment} -> {final} ({time.perf_counter() - t0:.3f} s)")
 
 
 @dataclass
