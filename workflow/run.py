@@ -124,8 +124,8 @@ def _run(case: Case, rd: RunDir, resume: bool) -> dict:
         raise
     finally:
         with signals_deferred():
+            summary["solvers_started"] = list(modules.started) if modules is not None else []
             if modules is not None:
-                summary["solvers_started"] = list(modules.started)
                 modules.close()
             summary["wall_s"] = time.perf_counter() - t0
             mono = case["coupling"]["scheme"] == "monolithic" and case["effects"]["deformation"]
