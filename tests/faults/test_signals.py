@@ -28,7 +28,7 @@ def test_a_signal_ends_the_run_as_interrupted_with_the_history_so_far(tmp_path, 
     finally:
         p.kill()
     assert p.returncode == code
-    assert took < 10                     # "within seconds": measured ~0.3 s
+    assert took < 10                     # "within seconds"
     last = err.strip().splitlines()[-1]
     assert re.fullmatch(rf"interrupted: case gs094 stopped by {sig.name}; the history so far and the last "
                         rf"checkpoint are in results/gs094/ \(continue: make case CASE=gs094 RESUME=1\)", last), last
