@@ -1,5 +1,6 @@
 # One-command set-up and runs. Every target installs what it needs first (idempotent).
 #   make case CASE=gs094 [SET="key=value ..."]   run cases/<CASE>.toml -> results/<CASE>/
+#   make case CASE=gs094 RESUME=1                 continue its interrupted or killed run from the last checkpoint
 #   make test                                     the test suite (what CI runs)
 #   make bench                                    speed benchmarks -> results/bench/
 #   make sweep CASE=fig8 OVER="key=v1,v2 ..." [SET=...] [WORKERS=n] [SCHEDULER=tcp://host:port]
@@ -19,6 +20,7 @@ CASE ?= smoke
 SET ?=
 OVER ?=
 SWEEP_SET = $(strip $(SET) $(if $(strip $(WORKERS)),sweep.workers=$(WORKERS)) $(if $(strip $(SCHEDULER)),sweep.scheduler=\"$(SCHEDULER)\"))
+RESUME ?=
 
 .PHONY: setup system venv case check test test-slow bench sweep fig4 fig8 compare mutate clean
 
@@ -40,7 +42,7 @@ $(VENV)/.installed: pyproject.toml
 venv: $(VENV)/.installed
 
 case: setup
-	$(PY) -m workflow run $(CASE) $(if $(strip $(SET)),--set $(SET))
+	$(PY) -m workflow run $(CASE) $(if $(strip $(SET)),--set $(SET)) $(if $(filter 1,$(RESUME)),--resume)
 
 check: venv
 	$(PY) -m workflow check $(CASE) $(if $(strip $(SET)),--set $(SET))
