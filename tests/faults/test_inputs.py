@@ -176,12 +176,13 @@ def test_every_numeric_key_has_an_upper_bound():
 @pytest.mark.yade
 @pytest.mark.freefem
 def test_an_accepted_increment_above_ke_ratio_max_fails_the_run(tmp_path):
-    # the tiny scene reaches a non-affine kinetic/elastic ratio of ~0.02 at 300 DEM steps per increment
+    # the tiny scene reaches a non-affine kinetic/elastic ratio of ~0.02 at 300 DEM steps per increment; the
+    # coupling loop refuses such an increment (no settling steps, no halving allowed here), so the run fails
     from .helpers import final, run, summary
-    r = run(tmp_path, ["mechanics.ke_ratio_max=0.001"])
+    r = run(tmp_path, ["mechanics.ke_ratio_max=0.001", "mechanics.settle_steps=0", "coupling.max_halvings=0"])
     assert r.returncode == 1
     last = r.stderr.strip().splitlines()[-1]
-    assert last.startswith("error: case gs094 failed: RunFailed: kinetic/elastic energy ratio ")
-    assert last.endswith(" exceeds mechanics.ke_ratio_max = 0.001: the run is not quasi-static")
+    assert last.startswith("error: case gs094 failed: CouplingDiverged: not quasi-static: kinetic/elastic energy ")
+    assert "> mechanics.ke_ratio_max = 0.001" in last
     s = summary(final(tmp_path))
-    assert s["status"] == "failed" and s["increments"] >= 1        # the offending increment is in the history
+    assert s["status"] == "failed"          # the refused increment is not in the history (it was not accepted)
