@@ -143,9 +143,10 @@ def test_floating_wet_clusters_and_untouched_nodes_are_held():
     assert np.array_equal(isolated_nodes(net, problem(net, h1, bct, inv_dt=1e-3)), own1)
 
 
-def test_network_boundary_edges_and_face_nodes_match_the_voronoi_polygons():
-    box = [3e-4, 3.5e-4, 4e-4]
-    ms = solidify(build_case({"geometry": {"n_grains": 30, "box": box, "seed": 3}}))
+@pytest.mark.parametrize("n, box, seed", [(30, [3e-4, 3.5e-4, 4e-4], 3), (20, [3e-4] * 3, 28)])
+def test_network_boundary_edges_and_face_nodes_match_the_voronoi_polygons(n, box, seed):
+    # seed 28 has a Voronoi vertex 28 nm from a face (not on it): the face tolerance must be far below that
+    ms = solidify(build_case({"geometry": {"n_grains": n, "box": box, "seed": seed}}))
     net, t = ms.network, ms.tess
     tol = 1e-12 * max(box)
     exact = np.zeros_like(net.node_face)
