@@ -115,6 +115,11 @@ def test_a_failing_point_is_retried_once_recorded_and_the_others_finish(tmp_resu
     assert rows["0.0"]["KSs2_mean"] == "nan"
     log = (root / "sweep.log").read_text()
     assert log.count("submitting again") == 2
+    again = run_sweep("smoke", "flow.value_z_min=1.0e-4,0.0 geometry.seed=1,2", SET)   # failures are kept
+    assert again["ran"] == 0 and again["failed"] == 2
+    assert _read(root / "points.csv") == list(points.values())
+    retry = run_sweep("smoke", "flow.value_z_min=1.0e-4,0.0 geometry.seed=1,2", SET + ["sweep.rerun_failed=true"])
+    assert retry["ran"] == 2 and retry["failed"] == 2
 
 
 def test_cluster_keys_are_checked_before_anything_starts():

@@ -22,7 +22,9 @@ group with the values, status, outputs and the run's whole history.h5), ``sweep.
 Resume: a run whose directory holds summary.json with ``status = "ok"`` and the ``case_hash`` of the same
 resolved case (workflow.config.case_hash) is not run again. A failed run (non-zero exit, missing or
 failed summary, a lost worker) is submitted again ``sweep.retries`` times, then recorded with its
-reason; it never stops the other runs.
+reason (and sweep_failed.json in its directory, so that a later sweep of the same case does not run it
+again unless ``sweep.rerun_failed``); it never stops the other runs. A run cut short by an interrupted
+sweep has no such record and is run again.
 """
 from __future__ import annotations
 
@@ -45,6 +47,7 @@ from .output import result_dir, write_json
 SEED_KEY = "geometry.seed"          # the replicate key: aggregated over, not a coordinate of a point
 RUN_OUT = "run.out"                 # a run's terminal output, in its run directory
 LOOPBACK = "127.0.0.1"              # every socket of a LocalCluster listens here only
+FAILED_MARK = "sweep_failed.json"   # in a run directory: the sweep gave the run up (case_hash, reason, attempts)
 TAIL_CHARS = 300                    # characters of run.out quoted as the reason of a failure
 
 
@@ -195,6 +198,15 @@ def finished_earlier(run: Run) -> dict | None:
     return s if s.get("status") == "ok" and s.get("case_hash") == run.case_hash else None
 
 
+def failed_earlier(run: Run) -> dict | None:
+    """The record of an earlier sweep that gave this run up (after its retries) for the same case, else None."""
+    try:
+        m = json.loads((run.directory / FAILED_MARK).read_text())
+    except (OSError, ValueError):
+        return None
+    return m if m.get("case_hash") == run.case_hash else None
+
+
 # ---------------------------------------------------------------------------------------------- task
 def _die_with_parent() -> list[str]:
     """Command prefix that sends the run SIGTERM when its worker dies (Linux PR_SET_PDEATHSIG through
@@ -285,12 +297,19 @@ def run_sweep(case_ref: str, over: str = "", overrides=(), on_event=None) -> dic
     todo = []
     for r in p.runs:
         s = finished_earlier(r)
-        if s is None:
-            todo.append(r)
-        else:
+        m = None if s is not None or sw["rerun_failed"] else failed_earlier(r)
+        if s is not None:
             r.status, r.summary = "skipped", s
-    if len(todo) < len(p.runs):
-        say(f"{len(p.runs) - len(todo)} runs finished earlier with the same case hash: not run again")
+        elif m is not None:
+            r.status, r.reason, r.attempts = "failed", m["reason"], m["attempts"]
+        else:
+            todo.append(r)
+    n_ok, n_bad = sum(r.status == "skipped" for r in p.runs), sum(r.status == "failed" for r in p.runs)
+    if n_ok:
+        say(f"{n_ok} runs finished earlier with the same case hash: not run again")
+    if n_bad:
+        say(f"{n_bad} runs failed in an earlier sweep with the same case hash: not run again "
+            f"(sweep.rerun_failed = true runs them)")
     t_cluster = t_runs = 0.0
     n_workers = 0
     if todo:
@@ -326,6 +345,11 @@ def run_sweep(case_ref: str, over: str = "", overrides=(), on_event=None) -> dic
                     ac.add(nf)
                     continue
                 r.status, r.reason = ("failed", reason) if reason else ("ok", "")
+                if reason:
+                    write_json(r.directory / FAILED_MARK, {"case_hash": r.case_hash, "reason": reason,
+                                                           "attempts": r.attempts})
+                else:
+                    (r.directory / FAILED_MARK).unlink(missing_ok=True)
                 done += not reason
                 failed += bool(reason)
                 wall = r.summary.get("wall_s", float("nan"))
@@ -458,11 +482,16 @@ def _fig8(p: Plan, rows: list[dict]) -> None:
         ax.errorbar([r[x] for r in rs], [r["sigma_max_Pa_mean"] / 1e6 for r in rs],
                     yerr=[0.0 if math.isnan(r["sigma_max_Pa_std"]) else r["sigma_max_Pa_std"] / 1e6 for r in rs],
                     fmt="o-", capsize=3, label=(lab + "; " if lab else "") +
-                    f"{p.case['geometry']['n_grains']} grains, mean +- std over {seeds} seeds")
-        for r in rs:
-            if r["n_failed"]:
-                ax.annotate(f"{r['n_failed']} failed", (r[x], r["sigma_max_Pa_mean"] / 1e6 if r["n"] else 0.0),
-                            fontsize=7, textcoords="offset points", xytext=(4, -10))
+                    f"{p.case['geometry']['n_grains']} grains, mean +- std over {seeds} seeds "
+                    f"(n/runs)")
+        for r in rs:                      # runs that finished / runs of the point (failed ones: points.csv)
+            if r["n"]:
+                ax.annotate(f"{r['n']}/{r['n'] + r['n_failed']}", (r[x], r["sigma_max_Pa_mean"] / 1e6),
+                            fontsize=7, textcoords="offset points", xytext=(5, -10))
+        lost = [r[x] for r in rs if not r["n"]]
+        if lost:
+            ax.annotate("no run finished at " + ", ".join(f"{v:g}" for v in lost), (0.02, 0.02),
+                        xycoords="axes fraction", fontsize=7)
     finish_plot(fig, ax, p.root / "fig8.png", "solid fraction $g_s$" if x.endswith("target_gs") else x,
                 r"$\sigma_{max}$ [MPa]", f"Tensile strength, strain rate {p.case['mechanics']['strain_rate']:g} /s (Fig. 8)")
 
