@@ -117,7 +117,9 @@ def test_a_failing_point_is_retried_once_recorded_and_the_others_finish(tmp_resu
     assert log.count("submitting again") == 2
     again = run_sweep("smoke", "flow.value_z_min=1.0e-4,0.0 geometry.seed=1,2", SET)   # failures are kept
     assert again["ran"] == 0 and again["failed"] == 2
-    assert _read(root / "points.csv") == list(points.values())
+    kept = {(p["flow.value_z_min"], p["geometry.seed"]): p for p in _read(root / "points.csv")}
+    assert [(k["status"], k["reason"]) for k in kept.values()] == [(p["status"], p["reason"]) for p in points.values()]
+    assert kept[("0.0", "1")]["attempts"] == "2" and kept[("0.0001", "1")]["attempts"] == "0"  # 0: done earlier
     retry = run_sweep("smoke", "flow.value_z_min=1.0e-4,0.0 geometry.seed=1,2", SET + ["sweep.rerun_failed=true"])
     assert retry["ran"] == 2 and retry["failed"] == 2
 

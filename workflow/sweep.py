@@ -316,7 +316,8 @@ def run_sweep(case_ref: str, over: str = "", overrides=(), on_event=None) -> dic
         tc = time.perf_counter()
         client, cluster = open_client(p.case)
         try:
-            n_workers = len(client.scheduler_info().get("workers", {}))
+            info = client.scheduler_info().get("workers", {})
+            n_workers, n_threads = len(info), sum(w.get("nthreads", 1) for w in info.values())
             t_cluster = time.perf_counter() - tc
             say(f"dask: {client.scheduler.address}, {n_workers} workers ({t_cluster:.1f} s to start)")
             tr = time.perf_counter()
@@ -356,7 +357,8 @@ def run_sweep(case_ref: str, over: str = "", overrides=(), on_event=None) -> dic
                 say(f"{r.name}: {r.status}" + (f" ({reason[:300]})" if reason else
                                                 f": {_fmt_outputs(r.summary, sw['outputs'])}; run {wall:.1f} s")
                     + f", task {r.task_s:.1f} s on {r.worker}, attempt {r.attempts}")
-                running = min(sum(len(v) for v in client.processing().values()), len(by_future))
+                running = min(sum(len(v) for v in client.processing().values()), len(by_future),
+                              n_threads or len(by_future))
                 bar.set_postfix(done=done, failed=failed, running=running)
                 bar.update(1)
                 if on_event is not None:
