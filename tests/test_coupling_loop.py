@@ -185,3 +185,22 @@ def test_a_jump_in_the_response_is_pinned_by_the_bracket_not_repeated():
         x = b.step(x, x - f(x), 1e-3, np.array([True]))
     assert b.width()[0] <= 1.0 and b.lo[0] <= -1000.0 <= b.hi[0]
     assert len(set(seen)) == len(seen)
+
+
+def test_channels_that_open_during_an_increment_join_their_cluster(tiny):
+    # a channel closed at the start of the increment and wet at its end is connected to a cluster: it takes
+    # that cluster's label (and so its pressure correction); a pocket with no labelled channel stays -1
+    case, ms = tiny
+    with make_flow_solver("scipy", ms.network, case["geometry"]["box"], "direct") as flow:
+        loop = IncrementLoop(case, ms, MockMechanics(2 * ms.channels.half_width), flow)
+    w = 2 * ms.channels.half_width.copy()
+    torn = np.zeros(len(w), bool)
+    lab, m = loop.clusters(w, torn)
+    c = int(np.argmax(lab >= 0))
+    w_start = w.copy()
+    w_start[c] = 0.0                       # closed at the start
+    lab0, m0 = loop.clusters(w_start, torn)
+    assert lab0[c] == -1
+    ext = loop.extend_labels(lab0, w, torn)
+    assert ext[c] >= 0 and np.array_equal(ext[lab0 >= 0], lab0[lab0 >= 0])
+    assert loop.extend_labels(-np.ones_like(lab0), w, torn).max() == -1

@@ -289,6 +289,20 @@ class IncrementLoop:
         den = np.bincount(lab[sel], weights=self.area[sel], minlength=m)
         return num / den
 
+    def extend_labels(self, lab, width, torn):
+        """``lab`` (clusters at the start of the round) extended to the channels wet at ``width`` that are
+        connected to a labelled channel: each cluster of the wet set at ``width`` takes the label its
+        channels already carry (the most frequent, if it joins several); clusters with no labelled
+        channel (pockets that opened on their own) stay -1, their pressure is the flow's own."""
+        lab_end, m_end = self.clusters(width, torn)
+        out = lab.copy()
+        for e in range(m_end):
+            members = lab_end == e
+            known = lab[members & (lab >= 0)]
+            if len(known):
+                out[members & (lab < 0)] = np.bincount(known).argmax()
+        return out
+
     def _shift_nodal(self, p_nodal, lab, shift):
         """Add each cluster's pressure shift to the nodes of its triangles (held nodes unchanged)."""
         net = self.ms.network
@@ -390,7 +404,11 @@ class IncrementLoop:
                 self._check_quasi_static(st, n_new)
                 # the mechanics carried x: its uniform part is the accepted cluster pressure, the flow's
                 # deviation from its cluster mean (for these very widths) is the rest
-                pc = np.where(lab >= 0, pc - self.expand(hx, lab) + self.expand(x, lab), pc)
+                # channels that opened during the increment join the cluster they connect to, and so take
+                # its correction too (left alone they kept the flow's unconverged uniform part: +1-2 MPa
+                # beside -16 kPa neighbours in gs094's first increment)
+                lab_f = self.extend_labels(lab, st.width, torn)
+                pc = np.where(lab_f >= 0, pc - self.expand(hx, lab_f) + self.expand(x, lab_f), pc)
                 if self.graph is not None and self.failure:
                     new = apply_failure(self.graph, pc, 0.5 * st.width, torn, self.gamma, self.p_a,
                                         cascade=self.cascade_held)
@@ -406,7 +424,7 @@ class IncrementLoop:
                         bracket, motion = self.bracket(m), None
                         k = 0
                         continue
-                p_nodal = self._shift_nodal(p_nodal, lab, x - hx)
+                p_nodal = self._shift_nodal(p_nodal, lab_f, x - hx)
                 break
             if k >= self.cp["max_iterations"]:
                 raise CouplingDiverged(f"coupling did not converge in {k} iterations (last change "
