@@ -65,3 +65,17 @@ def test_nothing_left_to_tear_gives_no_cavitation_channel(ms):
     g = channel_graph(ms.network, n, ["x_min"])
     pc, c = cavitation_pressure_max(g, np.full(n, 1e-6), np.ones(n, bool), 3.2, 0.0)
     assert np.isnan(pc) and c == -1
+
+
+def test_three_channels_on_the_lowest_numbered_edge_are_all_neighbours():
+    # a Y junction whose triple line is the network's lowest node pair (0, 1): every channel pair on it is
+    # adjacent (the grouping of edges by key must start at the first key: a mutant starting at 1 drops it)
+    import scipy.sparse as sp
+    from adapters.failure import channel_graph
+    from tests.networks import network
+    pts = np.array([[0, 0, 0], [0, 0, 1], [1, 0, 0.5], [-0.5, 0.8, 0.5], [-0.5, -0.8, 0.5]], float) * 1e-5 + 2e-5
+    tris = np.array([[0, 1, 2], [0, 1, 3], [0, 1, 4]])
+    net = network(pts, tris, np.arange(3), [1e-4, 1e-4, 1e-4])
+    g = channel_graph(net, 3, [])
+    A = g.adjacency.toarray()
+    assert np.array_equal(A, np.ones((3, 3)) - np.eye(3))
