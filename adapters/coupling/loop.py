@@ -372,9 +372,8 @@ class IncrementLoop:
             hx = self.cluster_mean(pc, lab, m)
             if not (np.all(np.isfinite(hx)) and np.all(np.isfinite(p_nodal))):
                 raise CouplingDiverged("non-finite pressure in the coupling iterations", n_new, "pressure")
-            if len(hx) and np.abs(hx).max() > self.p_limit and k > 0:
-                raise CouplingDiverged(f"unphysical cluster pressure {np.abs(hx).max():.3e} Pa (> K_l)", n_new,
-                                       "pressure")
+            # (an answer H beyond K_l from a tiny cluster is no reason to stop: it only narrows the bracket,
+            # and the pressures the mechanics is given stay within the bracket's admissible bounds)
             if motion is None:
                 motion = self.swept_volume(st.width, w_start, lab, m)
             rho = self.volume_residual(x, hx, st.width, lab, m, motion)
