@@ -216,9 +216,6 @@ class IncrementLoop:
             self._init_flow(graph)
         self.compressible = case["effects"]["compressibility"]
         self.h_closed = case["flow"]["h_closed_fraction"] * float(ms.channels.half_width.mean())
-        # a cluster pressure beyond the bulk modulus is nonsense (local values in near-closed channels,
-        # which the flow cannot feed, may legitimately be extreme: k ~ h^3)
-        self.p_limit = case["material"]["K_l"]
         self.K_l = case["material"]["K_l"]
         self.failure = case["effects"]["failure"]
         self.cascade_held = case["failure"]["cascade"] == "held_pressure"
