@@ -11,21 +11,24 @@ channels), so the flow maps any width change to an almost uniform pressure with 
 order -1e4 to -1e5, while local channel-pressure perturbations move single grains and switch contacts:
 iterating on every channel pressure is not smooth enough to converge; on cluster pressures it is.
 One increment dt:
-  save mechanics state; x_0 = cluster pressures of the last increment
-  repeat: restore state, mechanics.advance(x_k) -> w, wdot
+  save mechanics state; x_0 = cluster pressures of the last increment; a fresh per-cluster Bracket
+  repeat: restore state, mechanics.advance(x_k) -> w, wdot (YADE settles the grains if they end moving)
           flow: div(2h^3/(3 mu) grad p) = wdot + (2h/K_l)(p - p_start)/dt on intact wet channels,
                 p <= p_a on the crack front (nodes shared with torn channels: liquid expelled into the crack)
-          H(x_k) = area-weighted mean of p over each cluster; x_{k+1} = accelerator(x_k, H(x_k))
-          converged when the update |x_{k+1} - x_k| is below rel_tol |x_{k+1}| or abs_tol (RMS)
-          (constant relaxation: the residual |H(x_k) - x_k| instead). With a gain of ~1e5 the residual
-          amplifies an error in x by that factor, so the quasi-Newton update is the error measure; the
-          field kept is the flow's deviation from its cluster mean plus the converged x_{k+1}.
-          converged (relative or absolute measure)? -> failure rule on H(x_k): new tears (cascading)
-              change the operator: iterate again with them; none -> accept
-          else x_{k+1} = accelerator(x_k, H(x_k))
-An increment that does not converge within coupling.max_iterations is retried with dt/2, up to
-coupling.max_halvings times, then the run stops with CouplingDiverged. Without flow the channel
-pressure is the imposed one (suction scene) or p_a (dry test): one mechanics advance, no iteration.
+          H(x_k) = area-weighted mean of p over each cluster; the bracket learns the sign of x_k - H(x_k)
+          x_{k+1} = bracket.safeguard(accelerator(x_k, H(x_k)))
+          verified (accept x_k, the pressures the mechanics carried, with its widths) when
+            the update |x_{k+1} - x_k| is below rel_tol |x_{k+1}| or abs_tol (RMS), k > 0 in the round,
+            every cluster's volume residual V_j |H_j - x_j| / K_l is below volume_tol of the swept volume
+            (or its bracket is narrower than volume_tol x abs_tol: a jump of the response, pinned),
+            and the state is quasi-static (kinetic/elastic at the end below mechanics.ke_ratio_max);
+          a small update that is not verified steps on the bracket instead of repeating the point
+          verified -> failure rule on the verified field (one generation of tears by default): new tears
+              change the operator: the accelerator forgets, a new round starts with them; none -> accept
+An increment that does not converge within coupling.max_iterations, or is not quasi-static, is retried
+with dt/2 (the same DEM step count), up to coupling.max_halvings times, then the run stops with
+CouplingDiverged. Without flow the channel pressure is the imposed one (suction scene) or p_a (dry
+test): one mechanics advance, no iteration. docs/coupling.md gives the reasons and the measurements.
 """
 from __future__ import annotations
 
