@@ -45,8 +45,9 @@ def test_a_signal_ends_the_run_as_interrupted_with_the_history_so_far(tmp_path, 
 
 @pytest.mark.parametrize("solver, calls", [("yade", "advance|save|restore"), ("freefem", "solve")])
 def test_a_stopped_solver_ends_the_run_with_solver_timeout(tmp_path, solver, calls):
-    # deadline = max(min_s = 2 s, 5 x the longest measured call (~0.2 s)) = 2 s
-    p = start(tmp_path, ["watchdog.min_s=2", "watchdog.cost_factor=5"])
+    # deadline = max(min_s = 2 s, 5 x the longest measured call (~0.2 s)) = 2 s; no checkpoints, whose first
+    # call (before its cost is measured) would have the start-up deadline
+    p = start(tmp_path, ["watchdog.min_s=2", "watchdog.cost_factor=5", "output.checkpoint_every=0"])
     try:
         wait_increments(tmp_path, p, 2)
         pid = solver_pid(p.pid, solver)
