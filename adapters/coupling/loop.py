@@ -220,6 +220,7 @@ class IncrementLoop:
         self.compressible = case["effects"]["compressibility"]
         self.h_closed = case["flow"]["h_closed_fraction"] * float(ms.channels.half_width.mean())
         self.K_l = case["material"]["K_l"]
+        self.p_limit = self.K_l      # the monolithic scheme's bound on a cluster pressure [Pa]
         self.failure = case["effects"]["failure"]
         self.cascade_held = case["failure"]["cascade"] == "held_pressure"
         self.ke_ratio_max = case["mechanics"]["ke_ratio_max"]
