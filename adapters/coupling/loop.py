@@ -358,6 +358,7 @@ class IncrementLoop:
         first = True
         bracket = self.bracket(m)
         motion = None    # per cluster: the volume the walls swept in the round's first evaluation [m3]
+        stalls = 0       # small updates without a balanced volume in this round
         while True:
             if not first:
                 mech.restore()
@@ -393,8 +394,11 @@ class IncrementLoop:
             verified = ok and k > 0 and bool(np.all(balanced | pinned))
             if ok and k > 0 and not verified:
                 # the update is small but the volume does not balance yet: never evaluate the same point
-                # again, step on the bracket (or towards H if it is still open)
-                x_new = bracket.step(x, hx, self.cp["relaxation"], ~(balanced | pinned))
+                # again, step on the bracket (or towards H while it is still open, a step that grows 4x
+                # with every stall: a soft cluster's gain is far from the stiff one relaxation is set for)
+                stalls += 1
+                omega = min(1.0, self.cp["relaxation"] * 4.0 ** stalls)
+                x_new = bracket.step(x, hx, omega, ~(balanced | pinned))
             residuals.append(rel)
             vol_residuals.append(float(rho.max(initial=0.0)))
             k += 1
@@ -421,7 +425,7 @@ class IncrementLoop:
                         # the operator changed (other channels, other clusters): what the accelerator
                         # learnt about the old one would mislead it
                         self.acc.forget()
-                        bracket, motion = self.bracket(m), None
+                        bracket, motion, stalls = self.bracket(m), None, 0
                         k = 0
                         continue
                 p_nodal = self._shift_nodal(p_nodal, lab_f, x - hx)
