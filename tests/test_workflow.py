@@ -18,6 +18,7 @@ def test_smoke_writes_the_outputs_and_starts_only_freefem(tmp_results):
                  "pressure.png", "flow_plates.png", "run.log"):
         assert (out / name).is_file(), name
     saved = json.loads((out / "summary.json").read_text())
+    assert saved["description"] == "40 grains, permeability at gs = 0.90 (SM + FFM)"     # cases/smoke.toml
     for key in ("n_grains", "n_channels", "gs", "temperature_K", "mean_h_m", "Ss_per_m", "wall_s",
                 "permeability_m2", "KSs2", "carman_kozeny", "max_pressure_drop_Pa", "flow_solver"):
         assert key in saved, key

@@ -76,7 +76,7 @@ def _run(case: Case, rd: RunDir, resume: bool) -> dict:
         log.say(f"removed the temporary folder {d} of a coordinator that is gone")
     if left is not None and restart is None:
         log.say(f"removed the unfinished run of pid {left.get('pid', '?')} that was left in {out}")
-    summary: dict = {"case": case.name, "scene": case["scene"]["kind"], "status": "running", "pid": os.getpid(),
+    summary: dict = {"case": case.name, "scene": case["scene"]["kind"], "description": case["scene"]["description"], "status": "running", "pid": os.getpid(),
                      "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "final_dir": str(rd.final),
                      "case_hash": case_hash(case)}   # a sweep's resume test (workflow/sweep.py)
     if restart is not None:
