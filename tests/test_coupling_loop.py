@@ -204,3 +204,26 @@ def test_channels_that_open_during_an_increment_join_their_cluster(tiny):
     ext = loop.extend_labels(lab0, w, torn)
     assert ext[c] >= 0 and np.array_equal(ext[lab0 >= 0], lab0[lab0 >= 0])
     assert loop.extend_labels(-np.ones_like(lab0), w, torn).max() == -1
+
+
+def test_no_equilibrium_above_the_capillary_limit_tears_instead_of_stalling():
+    # the pull needs a suction of -u/c = -1 GPa to be fed by compression alone, beyond the hard bound
+    # gamma cos(Theta) / h_closed (~0.1 GPa here): no admissible root exists with the channels intact. The
+    # iterates stop just past the first channel's capillary threshold, the flow still asks for more
+    # suction there, so that channel tears (a limit tear) and the round starts again; it never stalls.
+    from adapters.failure import apply_failure, channel_graph
+    case = load_case("gs094", ["geometry.n_grains=20", "geometry.box=[2.7e-4,2.7e-4,2.7e-4]"])
+    ms = solidify(case)
+    C = len(ms.channels.half_width)
+    graph = channel_graph(ms.network, C, case["failure"]["free_faces"])
+    mech = MockMechanics(2 * ms.channels.half_width, u=1e-8, c=1e-17)
+    with make_flow_solver("scipy", ms.network, case["geometry"]["box"], "direct") as flow:
+        loop = IncrementLoop(case, ms, mech, flow, graph)
+        res = loop.step(0.5)
+    assert res.verified and res.halvings == 0
+    assert res.limit_tears > 0 and res.new_tears == int(res.torn.sum()) >= res.limit_tears
+    # the accepted field passes the failure rule: no intact channel open to the air is below its threshold
+    again = apply_failure(graph, res.p_channel, 0.5 * res.state.width, res.torn, case["material"]["gamma_cos_theta"],
+                          case["material"]["p_a"], cascade=False)
+    assert np.array_equal(again, res.torn)
+    assert np.all(np.isfinite(res.p_channel))

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from ..failure import apply_failure
+from ..failure import apply_failure, connected_to_air
 from ..flow.base import FlowProblem, isolated_nodes
 from .acceleration import converged, make_accelerator
 
@@ -66,6 +66,7 @@ class IncrementResult:
     volume_residual: float = 0.0       # largest cluster volume residual of the accepted iterate [-]
     verified: bool = True              # the accepted iterate passed the update, volume and quasi-static tests
     pinned: bool = False               # some cluster was accepted on a bracket narrower than volume_tol x abs_tol
+    limit_tears: int = 0               # tears decided at the capillary limit (no equilibrium above it)
 
 
 class Bracket:
@@ -214,6 +215,7 @@ class IncrementLoop:
         self.width = 2 * ms.channels.half_width.copy()
         self.p_channel = np.full(C, self.p_a if imposed_pressure is None else imposed_pressure, dtype=float)
         self.p_nodal = None
+        self.p_dev = np.zeros(C)     # each channel's deviation from its cluster mean, last verified field [Pa]
         self.acc = make_accelerator(cp["acceleration"], cp["relaxation"])
         if flow is not None:
             self._init_flow(graph)
@@ -353,6 +355,7 @@ class IncrementLoop:
         self.acc.start_increment()
         residuals, vol_residuals = [], []
         n_new = 0
+        n_limit = 0      # of them, tears at the capillary limit
         k = 0            # iterations of this round (a round ends when tears change the operator)
         total = 0
         first = True
@@ -399,6 +402,39 @@ class IncrementLoop:
                 stalls += 1
                 omega = min(1.0, self.cp["relaxation"] * 4.0 ** stalls)
                 x_new = bracket.step(x, hx, omega, ~(balanced | pinned))
+            if self.graph is not None and self.failure and m:
+                # the capillary limit: at a uniform cluster pressure below x_lim the widest of its channels
+                # open to the air tears, so no iterate needs to go deeper; at or past it with the root still
+                # below (f > 0, unbalanced) there is no equilibrium with that channel intact: it tears now
+                x_lim = self.tear_limits(st.width, torn, lab, m)
+                limited = (x <= x_lim) & (x - hx > 0) & ~balanced & ~verified
+                if limited.any():
+                    # the failure rule on the pressures the mechanics carried plus the deviations of the last
+                    # verified field (the flow's own deviations are not converged here)
+                    test = np.where((lab >= 0) & limited[np.maximum(lab, 0)], self.expand(x, lab) + self.p_dev,
+                                    np.inf)
+                    new = apply_failure(self.graph, test, 0.5 * st.width, torn, self.gamma, self.p_a, cascade=False)
+                    if (new & ~torn).any():
+                        n_tear = int((new & ~torn).sum())
+                        n_new += n_tear
+                        n_limit += n_tear
+                        torn = new
+                        # the new clusters start from the uniform pressures the old ones carried
+                        uniform = self.expand(x, lab)
+                        lab, m = self.clusters(st.width, torn)
+                        x = self.cluster_mean(uniform, lab, m)
+                        self.acc.forget()
+                        bracket, motion, stalls = self.bracket(m), None, 0
+                        residuals.append(rel)
+                        vol_residuals.append(float(rho.max(initial=0.0)))
+                        total += 1
+                        k = 0
+                        if total >= self.cp["max_iterations"] * 4:
+                            raise CouplingDiverged(f"coupling did not converge in {total} iterations over the "
+                                                   f"tear rounds of the increment", n_new)
+                        continue
+                target = np.minimum(x_lim - self.limit_step(x_lim), bracket.hi)
+                x_new = np.where(np.isfinite(x_lim) & (x_new < target), target, x_new)
             residuals.append(rel)
             vol_residuals.append(float(rho.max(initial=0.0)))
             k += 1
@@ -439,13 +475,35 @@ class IncrementLoop:
         self.width = st.width
         self.p_channel = pc
         self.p_nodal = p_nodal
+        lab_end, m_end = self.clusters(st.width, torn)
+        self.p_dev = np.where(lab_end >= 0, pc - self.expand(self.cluster_mean(pc, lab_end, m_end), lab_end), 0.0)
         return IncrementResult(dt, st, pc.copy(), p_nodal.copy(), torn.copy(), n_new, total, residuals, p_mech=p_mech,
-                               volume_residual=vol_residuals[-1], pinned=pinned_any)
+                               volume_residual=vol_residuals[-1], pinned=pinned_any, limit_tears=n_limit)
 
     def bracket(self, m: int) -> Bracket:
         """A fresh per-cluster bracket within the admissible pressures p_a -+ gamma cos(Theta) / h_closed."""
         P = self.gamma / max(self.h_closed, 1e-300)
         return Bracket(m, self.p_a - P, self.p_a + P)
+
+    def tear_limits(self, width, torn, lab, m) -> np.ndarray:
+        """Per cluster: x_lim,j = max_c (p_a - gamma cos(Theta) / h_c - d_c) [Pa], the cluster pressure at
+        which the first of its channels open to the air reaches the capillary threshold (-inf: none open
+        to the air), with d_c the channel's deviation from its cluster mean in the last verified field
+        (``p_dev``; the deviations of an unconverged iterate are no guide: 5-14 MPa at times).
+        Below it that channel tears."""
+        h = 0.5 * width
+        cand = connected_to_air(self.graph, torn) & ~torn & (lab >= 0) & (h > 0)
+        out = np.full(m, -np.inf)
+        if cand.any():
+            np.maximum.at(out, lab[cand], self.p_a - self.gamma / h[cand] - self.p_dev[cand])
+        return out
+
+    def limit_step(self, x_lim) -> np.ndarray:
+        """How far past x_lim an iterate is sent to test the limit: volume_tol of the threshold's depth
+        (floored at abs_tol), so that the widest channel is past its threshold by a margin the widths'
+        changes between evaluations do not undo [Pa]."""
+        depth = np.abs(self.p_a - np.where(np.isfinite(x_lim), x_lim, self.p_a))
+        return np.maximum(self.cp["volume_tol"] * depth, self.cp["abs_tol"])
 
     def swept_volume(self, width, w_start, lab, m) -> np.ndarray:
         """Per cluster: M_j = sum A_c |w_c - w_c,start| [m3], the volume the channel walls swept."""
@@ -484,7 +542,7 @@ class IncrementLoop:
     def checkpoint_state(self) -> dict:
         """The loop's state between increments (plain arrays and numbers), its accelerator's included."""
         return {"torn": self.torn.copy(), "width": self.width.copy(), "p_channel": self.p_channel.copy(),
-                "p_nodal": None if self.p_nodal is None else self.p_nodal.copy(),
+                "p_nodal": None if self.p_nodal is None else self.p_nodal.copy(), "p_dev": self.p_dev.copy(),
                 "acc": self.acc.checkpoint_state()}
 
     def restore_state(self, d: dict) -> None:
@@ -492,4 +550,5 @@ class IncrementLoop:
         self.width = np.array(d["width"], dtype=float)
         self.p_channel = np.array(d["p_channel"], dtype=float)
         self.p_nodal = None if d["p_nodal"] is None else np.array(d["p_nodal"], dtype=float)
+        self.p_dev = np.array(d["p_dev"], dtype=float)
         self.acc.restore_state(d["acc"])

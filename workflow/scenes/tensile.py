@@ -123,7 +123,8 @@ def run(ctx) -> dict:
                      p_c_max=pcm, n_torn=int(res.torn.sum()), iterations=res.iterations, halvings=res.halvings,
                      kinetic=st.kinetic_max, elastic=st.elastic, stress_y=st.stress(scene, 3) if mech_cfg["bc_y_max"] != "free" else np.nan,
                      residuals=res.residuals, max_overlap=float(st.overlap.max()) if len(st.overlap) else 0.0,
-                     volume_residual=res.volume_residual, verified=float(res.verified), pinned=float(res.pinned))
+                     volume_residual=res.volume_residual, verified=float(res.verified), pinned=float(res.pinned),
+                     limit_tears=res.limit_tears)
             tear_increment[res.torn & (tear_increment < 0)] = len(hist.rows) - 1
             vm_hist.append(mech.grain_von_mises(st, res.p_mech))
             torn_hist.append(res.torn.copy())
@@ -173,6 +174,7 @@ def run(ctx) -> dict:
         "unconverged_increments": int(sum(1 for r in hist.rows if not r["verified"])),
         "volume_residual_max": float(max((r["volume_residual"] for r in hist.rows), default=0.0)),
         "pinned_increments": int(sum(1 for r in hist.rows if r["pinned"])),
+        "limit_tears": int(sum(r["limit_tears"] for r in hist.rows)),
     }
     if kind == "suction":
         summary["imposed_pressure_Pa"] = imposed
