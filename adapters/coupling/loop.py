@@ -475,8 +475,7 @@ class IncrementLoop:
         self.width = st.width
         self.p_channel = pc
         self.p_nodal = p_nodal
-        lab_end, m_end = self.clusters(st.width, torn)
-        self.p_dev = np.where(lab_end >= 0, pc - self.expand(self.cluster_mean(pc, lab_end, m_end), lab_end), 0.0)
+        self.p_dev = self.deviations(pc, st.width, torn)
         return IncrementResult(dt, st, pc.copy(), p_nodal.copy(), torn.copy(), n_new, total, residuals, p_mech=p_mech,
                                volume_residual=vol_residuals[-1], pinned=pinned_any, limit_tears=n_limit)
 
@@ -484,6 +483,11 @@ class IncrementLoop:
         """A fresh per-cluster bracket within the admissible pressures p_a -+ gamma cos(Theta) / h_closed."""
         P = self.gamma / max(self.h_closed, 1e-300)
         return Bracket(m, self.p_a - P, self.p_a + P)
+
+    def deviations(self, pc, width, torn) -> np.ndarray:
+        """Each channel's pressure minus its cluster's mean (0 outside every cluster) [Pa]."""
+        lab, m = self.clusters(width, torn)
+        return np.where(lab >= 0, pc - self.expand(self.cluster_mean(pc, lab, m), lab), 0.0)
 
     def tear_limits(self, width, torn, lab, m) -> np.ndarray:
         """Per cluster: x_lim,j = max_c (p_a - gamma cos(Theta) / h_c - d_c) [Pa], the cluster pressure at

@@ -268,7 +268,7 @@ class MonolithicLoop(IncrementLoop):
         L = mech.pressure_load(q_start)
         lab, m = self.clusters(w_start, torn)
         q, p = q_start.copy(), self.p_nodal.copy()
-        n_new, total, errors = 0, 0, []
+        n_new, n_limit, total, errors = 0, 0, 0, []
         while True:
             try:
                 q, p, its, be = self._solve_round(dt, torn, lab, m, w_start, q, p, q_start, t_end, L)
@@ -280,8 +280,21 @@ class MonolithicLoop(IncrementLoop):
             pc = self.P @ p
             pc[torn] = self.p_a
             if self.graph is not None and self.case["effects"]["failure"]:
-                new = apply_failure(self.graph, pc, 0.5 * w, torn, self.gamma, self.p_a,
-                                    cascade=self.case["failure"]["cascade"] == "held_pressure")
+                # the capillary limit, as the partitioned loop applies it: a cluster whose equilibrium lies
+                # below x_lim - step tears the generation that fails there (on x_lim - step plus the
+                # deviations of the last accepted field), not everything the deep root would tear
+                x = self.cluster_mean(pc, lab, m)
+                x_lim = self.tear_limits(w, torn, lab, m)
+                at = x_lim - self.limit_step(x_lim)
+                limited = np.isfinite(x_lim) & (x < at)
+                if limited.any():
+                    test = np.where((lab >= 0) & limited[np.maximum(lab, 0)], self.expand(at, lab) + self.p_dev,
+                                    np.inf)
+                    new = apply_failure(self.graph, test, 0.5 * w, torn, self.gamma, self.p_a, cascade=False)
+                    n_limit += int((new & ~torn).sum())
+                else:
+                    new = apply_failure(self.graph, pc, 0.5 * w, torn, self.gamma, self.p_a,
+                                        cascade=self.case["failure"]["cascade"] == "held_pressure")
                 if (new & ~torn).any():
                     n_new += int((new & ~torn).sum())
                     torn = new
@@ -294,7 +307,8 @@ class MonolithicLoop(IncrementLoop):
         self.width = st.width
         self.p_channel = pc
         self.p_nodal = p
+        self.p_dev = self.deviations(pc, st.width, torn)
         # verified by construction: Newton stopped on the backward errors of both balances (the last one is
         # reported where the partitioned loop reports its volume residual)
         return IncrementResult(dt, st, pc.copy(), p.copy(), torn.copy(), n_new, total, errors, p_mech=p_mech,
-                               volume_residual=float(errors[-1]) if errors else 0.0)
+                               volume_residual=float(errors[-1]) if errors else 0.0, limit_tears=n_limit)
