@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-FACE_INDEX = {"x_min": 0, "x_max": 1, "y_min": 2, "y_max": 3, "z_min": 4, "z_max": 5}
+from .network import FACE_INDEX
+
 
 
 @dataclass
@@ -48,9 +49,8 @@ def channel_graph(network, n_channels: int, free_faces) -> ChannelGraph:
     adj.data[:] = 1.0
     free = np.zeros(n_channels, dtype=bool)
     labels = [FACE_INDEX[f] + 1 for f in free_faces]
-    from .flow.base import edge_owner
     sel = np.isin(network.edge_label, labels)
-    free[owner[edge_owner(network)[sel]]] = True
+    free[owner[network.edge_owner()[sel]]] = True
     return ChannelGraph(adj, free)
 
 
@@ -94,3 +94,29 @@ def cavitation_pressure_max(graph: ChannelGraph, half_width: np.ndarray, torn: n
         return float("nan"), -1
     c = int(np.argmax(np.where(cand, half_width, -1.0)))
     return float(p_a - gamma_cos / half_width[c]), c
+
+
+class FailureRule:
+    """The failure effect as a component: the criterion on a channel graph with the case's gamma cos Theta
+    and p_a; ``cascade_held`` chooses ``failure.cascade = "held_pressure"`` (else one generation per
+    call, "resolved")."""
+
+    def __init__(self, graph: ChannelGraph, gamma_cos: float, p_a: float, cascade_held: bool = False):
+        self.graph = graph
+        self.gamma_cos = gamma_cos
+        self.p_a = p_a
+        self.cascade_held = cascade_held
+
+    def apply(self, p: np.ndarray, half_width: np.ndarray, torn: np.ndarray) -> np.ndarray:
+        """The torn set after the criterion on the channel pressures p [Pa] and half-widths [m]."""
+        return apply_failure(self.graph, p, half_width, torn, self.gamma_cos, self.p_a, cascade=self.cascade_held)
+
+    def cavitation_pressure_max(self, half_width: np.ndarray, torn: np.ndarray) -> float:
+        """p_c,max [Pa] (:func:`cavitation_pressure_max`)."""
+        return cavitation_pressure_max(self.graph, half_width, torn, self.gamma_cos, self.p_a)[0]
+
+
+def failure_rule(network, n_channels: int, failure, material) -> FailureRule:
+    """The rule of the case's [failure] and [material] settings on ``network``."""
+    return FailureRule(channel_graph(network, n_channels, failure.free_faces), material.gamma_cos_theta,
+                       material.p_a, failure.cascade == "held_pressure")

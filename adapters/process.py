@@ -63,8 +63,9 @@ def configure_watchdog(settings: dict) -> None:
 
 def _watch() -> dict:
     if not _WATCH:                       # adapters used on their own: the defaults of cases/defaults.toml
-        from workflow.config import load_schema
-        configure_watchdog({k: f.default for k, f in load_schema()["watchdog"].items()})
+        import tomllib
+        spec = tomllib.loads((Path(__file__).resolve().parents[1] / "cases" / "defaults.toml").read_text())
+        configure_watchdog({k: v["default"] for k, v in spec["watchdog"].items()})
     return _WATCH
 
 

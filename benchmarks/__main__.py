@@ -30,14 +30,17 @@ def _case(n, extra=()):
 
 def bench_flow(sizes=(1000, 8000), repeats=3):
     from adapters.flow import make_flow_solver
-    from workflow.scenes.permeability import problem_of
+    from adapters.flow.participant import FlowParticipant
     from workflow.solidification import solidify
     rows = []
     for n in sizes:
         case = _case(n, ["scene.kind=\"permeability\"", "effects.flow=true", "flow.bc_z_min=\"flux\"",
                          "flow.value_z_min=1e-4", "flow.bc_z_max=\"pressure\""])
         ms = solidify(case)
-        prob = problem_of(case, ms)
+        cfg = case.settings
+        h = ms.channels.half_width
+        prob = FlowParticipant(ms.network, len(h), cfg.flow, cfg.material, float(h.mean()),
+                               cfg.geometry.box).steady_problem(h)
         ref = None
         for solver in ("freefem", "scipy"):
             for linear in ("cg", "direct"):
@@ -82,7 +85,8 @@ def _bench_model(model, sizes, steps):
         case = _case(n, ["solidification.target_gs=0.94", "effects.deformation=true", f"mechanics.grain_model=\"{model}\"",
                          f"mechanics.steps_per_increment={steps}", "mechanics.strain_increment=1e-5"])
         ms = solidify(case)
-        mech = make_mechanics_solver(case, ms)
+        s = case.settings
+        mech = make_mechanics_solver(s.mechanics, s.material, s.geometry.box, ms, s.effects.viscoplasticity)
         C = len(ms.channels.half_width)
         dt = case["mechanics"]["strain_increment"] / case["mechanics"]["strain_rate"]
         mech.advance(np.zeros(C), np.zeros(C, bool), dt)

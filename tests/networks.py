@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from workflow.solidification.channels import Network
+from adapters.network import Network
 
 
 def plate(origin, u, v, nu, nv):

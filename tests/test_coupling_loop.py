@@ -3,11 +3,13 @@ convergence, increment halving with its message, and no non-finite value reachin
 import numpy as np
 import pytest
 
-from adapters.coupling.loop import CouplingDiverged, IncrementLoop
+from adapters.coupling.loop import CouplingDiverged
 from adapters.flow import FlowProblem, make_flow_solver
 from adapters.mechanics.base import MechState
 from workflow.config import load_case
 from workflow.solidification import solidify
+
+from .loops import partitioned
 
 
 class MockMechanics:
@@ -44,7 +46,7 @@ def tiny():
 
 def run(case, ms, mech, dt=0.5, n=3):
     with make_flow_solver("scipy", ms.network, case["geometry"]["box"], "direct") as flow:
-        loop = IncrementLoop(case, ms, mech, flow)
+        loop = partitioned(case, ms, mech, flow)
         return [loop.step(dt) for _ in range(n)]
 
 
@@ -155,11 +157,9 @@ def test_a_tear_makes_the_accelerator_forget_the_old_operator(tiny):
     # and the loop calls it when a tear changes the torn set
     case, ms = tiny
     c = load_case("gs094", ["geometry.n_grains=20", "geometry.box=[2.7e-4,2.7e-4,2.7e-4]", "effects.failure=true"])
-    from adapters.failure import channel_graph
-    graph = channel_graph(ms.network, len(ms.channels.half_width), c["failure"]["free_faces"])
     mech = MockMechanics(2 * ms.channels.half_width, u=1e-6)     # suction ~ -u/c = -10 MPa: tears
     with make_flow_solver("scipy", ms.network, c["geometry"]["box"], "direct") as flow:
-        loop = IncrementLoop(c, ms, mech, flow, graph)
+        loop = partitioned(c, ms, mech, flow)
         calls = []
         forget = loop.acc.forget
         loop.acc.forget = lambda: (calls.append(1), forget())
@@ -192,15 +192,15 @@ def test_channels_that_open_during_an_increment_join_their_cluster(tiny):
     # that cluster's label (and so its pressure correction); a pocket with no labelled channel stays -1
     case, ms = tiny
     with make_flow_solver("scipy", ms.network, case["geometry"]["box"], "direct") as flow:
-        loop = IncrementLoop(case, ms, MockMechanics(2 * ms.channels.half_width), flow)
+        loop = partitioned(case, ms, MockMechanics(2 * ms.channels.half_width), flow)
     w = 2 * ms.channels.half_width.copy()
     torn = np.zeros(len(w), bool)
-    lab, m = loop.clusters(w, torn)
+    lab, m = loop.cl.clusters(w, torn)
     c = int(np.argmax(lab >= 0))
     w_start = w.copy()
     w_start[c] = 0.0                       # closed at the start
-    lab0, m0 = loop.clusters(w_start, torn)
+    lab0, m0 = loop.cl.clusters(w_start, torn)
     assert lab0[c] == -1
-    ext = loop.extend_labels(lab0, w, torn)
+    ext = loop.cl.extend_labels(lab0, w, torn)
     assert ext[c] >= 0 and np.array_equal(ext[lab0 >= 0], lab0[lab0 >= 0])
-    assert loop.extend_labels(-np.ones_like(lab0), w, torn).max() == -1
+    assert loop.cl.extend_labels(-np.ones_like(lab0), w, torn).max() == -1

@@ -1,4 +1,6 @@
 """Failure module: connectivity to the air, cascades, re-check after a tear, p_c,max."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -67,17 +69,20 @@ def test_crack_front_holds_suction_but_expels_over_pressure(row, wdot, held_at_f
     # channel 0 torn (air); channels 1-3 closed everywhere else, compressible liquid. Closing them
     # (wdot < 0) pushes liquid into the crack: the front stays at p_a and the pressure inside is
     # positive; opening them (wdot > 0) is held by the meniscus: suction reaches the front too.
-    from adapters.coupling.loop import crack_front, solve_with_crack_front
-    from adapters.flow import FlowProblem, isolated_nodes, make_flow_solver
-    torn = (row.tri_channel == 0)
-    prob = FlowProblem(h=np.full(len(row.triangles), 1e-6), source=np.full(len(row.triangles), wdot),
-                       p_old=np.zeros(row.n_nodes), mu=1.3e-3, K_l=4.5e10, inv_dt=2.0, bc_type=("closed",) * 6,
-                       bc_value=(0.0,) * 6, torn=torn)
-    prob.held = isolated_nodes(row, prob)
-    front = crack_front(row, prob)
-    assert front.sum() == 3                                    # the edge shared by channels 0 and 1
+    from adapters.flow import make_flow_solver
+    from adapters.flow.participant import FlowParticipant
+    from workflow.config import build_case
+    s = build_case({}).settings                                 # mu_l = 1.3e-3 Pa s, K_l = 45 GPa, p_a = 0
+    torn = np.arange(4) == 0
     with make_flow_solver("scipy", row, [4 * L, L, L], "direct") as solver:
-        p = solve_with_crack_front(solver, prob, row, 0.0)
+        # h_closed = 0 (flow.h_closed_fraction = 0 of any mean width): every intact channel is wet
+        flow = FlowParticipant(row, 4, replace(s.flow, h_closed_fraction=0.0), s.material, 1e-6, [4 * L, L, L],
+                               solver=solver)
+        prob = flow.increment_problem(np.full(4, 2e-6), np.full(4, wdot), torn, 0.5, np.zeros(row.n_nodes))
+        front = flow.crack_front(prob)
+        assert front.sum() == 3                                # the edge shared by channels 0 and 1
+        p = flow.solve_with_crack_front(prob)
+    torn = row.tri_channel == 0
     wet_nodes = np.unique(row.triangles[~torn].ravel())
     if held_at_front:
         assert np.all(p[front] == 0.0)

@@ -11,10 +11,12 @@ from adapters.process import SolverDied
 from workflow.config import build_case, load_case
 from workflow.run import run_case
 
+from .loops import mechanics
+
 pytestmark = pytest.mark.yade
 
-MAT = build_case({})["material"]
-E, KS, M = MAT["E"], MAT["k_s"], MAT["m"]
+MAT = build_case({}).settings.material
+E, KS, M = MAT.E, MAT.k_s, MAT.m
 
 
 def two_grains(h0=1e-6, d=1e-4, A=1e-8):
@@ -28,7 +30,7 @@ def two_grains(h0=1e-6, d=1e-4, A=1e-8):
 
 def yade(scene, viscoplastic=False, dt_step=1e-4, damping=0.7):
     from adapters.mechanics.yade import YadeMechanics
-    return YadeMechanics(scene, MAT, {"viscoplasticity": viscoplastic}, dt_step, damping, 4.0, 1e-7)
+    return YadeMechanics(scene, MAT, 1e-7, viscoplastic, dt_step=dt_step, damping=damping, mass_factor=4.0)
 
 
 def listening_sockets(pid):
@@ -148,7 +150,7 @@ def bonded_block(sign, rate=1e-3, viscoplastic=False):
             v = lin.get((i + off[0], j + off[1], k + off[2]))
             if v is not None:
                 bonds.append((u, v))
-                bk.append(bond_stiffness(np.full(3, s), ax, E, MAT["nu"]))
+                bk.append(bond_stiffness(np.full(3, s), ax, E, MAT.nu))
     L = n * s
     blocked = np.zeros((len(pos), 3), bool)
     vimp = np.zeros((len(pos), 3))
@@ -163,7 +165,7 @@ def bonded_block(sign, rate=1e-3, viscoplastic=False):
                       blocked_rot=np.ones((len(pos), 3), bool), vimp=vimp, on_face=on_face,
                       box=np.array([L, L, L]), pulled_face=1)
     from adapters.mechanics.yade import YadeMechanics
-    return YadeMechanics(scene, MAT, {"viscoplasticity": viscoplastic}, 1e-4, 0.7, 4.0, 1e-7,
+    return YadeMechanics(scene, MAT, 1e-7, viscoplastic, dt_step=1e-4, damping=0.7, mass_factor=4.0,
                          extra=(np.asarray(bonds), np.asarray(bk))), scene
 
 
@@ -198,7 +200,9 @@ def test_bonded_model_resolves_every_channel():
     from workflow.solidification import solidify
     case = load_case("suction", ["mechanics.grain_model=\"bonded\""])
     ms = solidify(case)
-    scene, grain, pair_ch, bonds, bond_k = build_units(case, ms, case["mechanics"]["sub_particles"])
+    s = case.settings
+    scene, grain, pair_ch, bonds, bond_k = build_units(s.mechanics, s.material, s.geometry.box, ms,
+                                                       s.mechanics.sub_particles)
     assert np.all(np.bincount(pair_ch, minlength=len(ms.channels.half_width)) >= 1)
     assert np.all(grain[scene.pairs[:, 0]] != grain[scene.pairs[:, 1]])          # members cross grains
     assert np.all(grain[bonds[:, 0]] == grain[bonds[:, 1]])                      # bonds stay inside
@@ -211,15 +215,15 @@ def test_bonded_model_resolves_every_channel():
 def test_grain_stress_under_uniform_suction_is_minus_p_isotropic():
     # Love-Weber of a grain whose facets all carry p: (1/V) sum (-p A n) (x) (x_c - x_g) = -p I exactly
     # (divergence theorem); shear springs of the small pull add < 2% of |p| of deviatoric stress.
-    from adapters.mechanics import increment_time, make_mechanics_solver
+    from adapters.mechanics import increment_time
     from adapters.mechanics.base import von_mises
     from workflow.solidification import solidify
     case = load_case("suction")
     ms = solidify(case)
     p = case["mechanics"]["imposed_pressure"]
-    with make_mechanics_solver(case, ms) as mech:
+    with mechanics(case, ms) as mech:
         C = len(ms.channels.half_width)
-        st = mech.advance(np.full(C, p), np.zeros(C, bool), increment_time(case))
+        st = mech.advance(np.full(C, p), np.zeros(C, bool), increment_time(case.settings.mechanics))
         S = st.grain_stress(mech.scene, np.full(C, p))
     interior = ~mech.scene.on_face.any(axis=1)
     assert interior.sum() > 0

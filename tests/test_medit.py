@@ -4,7 +4,7 @@ import numpy as np
 
 from workflow.config import build_case
 from workflow.solidification import solidify
-from workflow.solidification.channels import write_medit
+from adapters.network import write_medit
 
 
 def test_medit_file_round_trips_the_network(tmp_path):

@@ -82,9 +82,9 @@ def test_refined_network_keeps_the_facets_channels_and_labels(voronoi):
 
 
 def test_channel_means_are_area_averages_over_the_refined_triangles(voronoi):
-    # adapters/coupling/loop.py: P @ p is exact for a P1 field; a linear field's mean over a planar
+    # adapters/flow/participant.py: P @ p is exact for a P1 field; a linear field's mean over a planar
     # facet is its value at the facet's area centroid (1e-9: facets planar to the vertex merge)
-    from adapters.coupling.loop import channel_mean_operator
+    from adapters.flow.participant import channel_mean_operator
     ms, net = voronoi
     g = np.array([2e6, -1e6, 3e6])
     P = channel_mean_operator(net, len(ms.channels.half_width))

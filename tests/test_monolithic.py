@@ -4,15 +4,15 @@ import h5py
 import numpy as np
 import pytest
 
-from adapters.coupling.loop import IncrementLoop
-from adapters.coupling.monolithic import MonolithicLoop, cluster_load
+from adapters.coupling.monolithic import cluster_load
 from adapters.flow import make_flow_solver
-from adapters.mechanics import make_reference
 from adapters.mechanics.reference import ReferenceMechanics
 from workflow.compare import metrics
 from workflow.config import load_case
 from workflow.run import run_case
 from workflow.solidification import solidify
+
+from .loops import mechanics, monolithic, partitioned, reference
 
 TINY = ["geometry.n_grains=40", "geometry.box=[3.42e-4,3.42e-4,3.42e-4]", "geometry.seed=4",
         "mechanics.strain_increment=5e-4", "output.png=false", "output.fields_at_strains=[]",
@@ -29,8 +29,8 @@ def scene():
 
 
 def monolithic_run(case, ms, n=2, dt=0.5):
-    mech = make_reference(case, ms)
-    loop = MonolithicLoop(case, ms, mech)
+    mech = reference(case, ms)
+    loop = monolithic(case, ms, mech)
     return [loop.step(dt) for _ in range(n)], mech
 
 
@@ -40,19 +40,16 @@ def test_monolithic_increment_satisfies_both_balances_independently(scene):
     case, ms = scene
     res, mech = monolithic_run(case, ms)
     assert all(r.iterations < case["coupling"]["max_iterations"] for r in res)
-    other = make_reference(case, ms)
+    other = reference(case, ms)
     st1 = other.advance(res[0].p_mech, res[0].torn, 0.5)
     st2 = other.advance(res[1].p_mech, res[1].torn, 0.5)
     w_scale = np.abs(st2.width).max()
     assert np.abs(st1.width - res[0].state.width).max() <= 1e-9 * w_scale
     assert np.abs(st2.width - res[1].state.width).max() <= 1e-9 * w_scale
-    loop = IncrementLoop(case, ms, other, flow=None)
-    loop._init_flow(None)
-    loop.p_nodal = res[0].p_nodal
-    with make_flow_solver("scipy", ms.network, case["geometry"]["box"], "direct") as flow:
-        loop.flow = flow
-        pc, p = loop.flow_pressure(res[1].state.width, (res[1].state.width - res[0].state.width) / 0.5,
-                                   res[1].torn, 0.5)
+    with make_flow_solver("scipy", ms.network, case["geometry"]["box"], "direct") as solver:
+        loop = partitioned(case, ms, other, solver)
+        pc, p = loop.flow.solve(res[1].state.width, (res[1].state.width - res[0].state.width) / 0.5,
+                                res[1].torn, 0.5, res[0].p_nodal)
     scale = np.abs(res[1].p_nodal - case["material"]["p_a"]).max()
     # 2e-5: the uniform part of the pressure of a nearly incompressible closed network is fixed only by the
     # compressibility term, 1e-8 of |A||p|: both solves leave residuals ~1e-8 |b| (round-off of A p), which
@@ -60,8 +57,8 @@ def test_monolithic_increment_satisfies_both_balances_independently(scene):
     assert np.abs(p - res[1].p_nodal).max() <= 2e-5 * scale
     diff = (p - res[1].p_nodal)[res[1].p_nodal != case["material"]["p_a"]]       # held nodes are exact
     assert np.abs(diff - np.median(diff)).max() <= 1e-7 * scale
-    lab, m = loop.clusters(res[0].state.width, res[1].torn)
-    assert np.abs(cluster_load(loop.P, lab, m, loop.area, p, case["material"]["p_a"]) - res[1].p_mech).max() <= 2e-5 * scale
+    lab, m = loop.cl.clusters(res[0].state.width, res[1].torn)
+    assert np.abs(cluster_load(loop.flow.P, lab, m, loop.cl.area, p, case["material"]["p_a"]) - res[1].p_mech).max() <= 2e-5 * scale
     assert res[1].p_mech.min() < -1e4                # a real suction, not a trivial zero
 
 
@@ -76,9 +73,9 @@ def test_partitioned_approaches_monolithic_as_the_coupling_tolerance_shrinks(sce
         # volume_tol = 1: the volume-balance gate open, so that abs_tol alone decides when to stop
         c = load_case("gs094", TINY + ["effects.failure=false", "coupling.rel_tol=1e-12", f"coupling.abs_tol={tol}",
                                        "coupling.volume_tol=1"])
-        mech = make_reference(c, ms)
+        mech = reference(c, ms)
         with make_flow_solver("scipy", ms.network, c["geometry"]["box"], "direct") as flow:
-            loop = IncrementLoop(c, ms, mech, flow)
+            loop = partitioned(c, ms, mech, flow)
             res = [loop.step(0.5) for _ in range(2)]
         s = res[-1].state.stress(mech.scene, mech.scene.pulled_face)
         errors.append((np.abs(res[-1].p_mech - p_ref).max() / np.abs(p_ref).max(), abs(s - s_ref) / abs(s_ref)))
@@ -180,7 +177,7 @@ def test_compare_metrics_from_two_histories():
 
 def test_monolithic_reference_mechanics_is_the_case_mechanics(scene):
     case, ms = scene
-    assert isinstance(make_reference(case, ms), ReferenceMechanics)
+    assert isinstance(reference(case, ms), ReferenceMechanics)
 
 
 @pytest.mark.yade
@@ -211,9 +208,9 @@ def test_partitioned_finds_the_physical_root_with_large_increments(scene):
     c = load_case("gs094", TINY + ["mechanics.strain_increment=2e-3", "effects.failure=false", "coupling.abs_tol=1",
                                    "coupling.rel_tol=1e-12"])
     ref, _ = monolithic_run(c, ms, n=1, dt=2.0)
-    mech = make_reference(c, ms)
+    mech = reference(c, ms)
     with make_flow_solver("scipy", ms.network, c["geometry"]["box"], "direct") as flow:
-        res = IncrementLoop(c, ms, mech, flow).step(2.0)
+        res = partitioned(c, ms, mech, flow).step(2.0)
     assert np.abs(res.p_mech - ref[0].p_mech).max() <= 1e-3 * np.abs(ref[0].p_mech).max()
 
 
@@ -222,13 +219,12 @@ def test_partitioned_finds_the_physical_root_with_large_increments(scene):
 def test_partitioned_yade_finds_the_physical_root_with_large_increments(scene):
     # the same increment with YADE and FreeFEM: within 1% of the monolithic stress and cluster pressure
     # (YADE's finite kinematics and the DEM's dynamic error are ~0.3-0.8% at this strain, docs/deformation.md)
-    from adapters.mechanics import make_mechanics_solver
     case, ms = scene
     c = load_case("gs094", TINY + ["mechanics.strain_increment=2e-3", "effects.failure=false", "coupling.abs_tol=1",
                                    "coupling.rel_tol=1e-12", "mechanics.steps_per_increment=4000"])
     ref, _ = monolithic_run(c, ms, n=1, dt=2.0)
-    with make_mechanics_solver(c, ms) as mech, make_flow_solver("freefem", ms.network, c["geometry"]["box"]) as flow:
-        res = IncrementLoop(c, ms, mech, flow).step(2.0)
+    with mechanics(c, ms) as mech, make_flow_solver("freefem", ms.network, c["geometry"]["box"]) as flow:
+        res = partitioned(c, ms, mech, flow).step(2.0)
         sig, sig_ref = res.state.stress(mech.scene, 1), ref[0].state.stress(mech.scene, 1)
     wet = ~res.torn & (res.p_mech != 0)
     assert np.abs(res.p_mech[wet] - ref[0].p_mech[wet]).max() <= 1e-2 * np.abs(ref[0].p_mech).max()

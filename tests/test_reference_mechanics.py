@@ -3,12 +3,13 @@ minimisation of the model's energy written out channel by channel."""
 import numpy as np
 import pytest
 
-from adapters.mechanics import build_scene, make_reference
+from adapters.mechanics import build_scene
 from adapters.mechanics.reference import ReferenceMechanics
 from workflow.config import build_case, load_case
 from workflow.run import run_case
 from workflow.solidification import solidify
 
+from .loops import reference
 from .test_mechanics import E, MAT, assert_creeps_at_ludwik_rate, two_grains
 
 TINY = ["geometry.n_grains=20", "geometry.box=[2.7e-4,2.7e-4,2.7e-4]", "geometry.seed=3"]
@@ -18,7 +19,7 @@ TINY = ["geometry.n_grains=20", "geometry.box=[2.7e-4,2.7e-4,2.7e-4]", "geometry
 def tiny():
     case = load_case("gs094", TINY)
     ms = solidify(case)
-    return case, ms, build_scene(case, ms)
+    return case, ms, build_scene(case.settings.mechanics, case.settings.geometry.box, ms)
 
 
 def independent_energy(scene, mat, h_min, q, q_start, p_rel, shift, eps, kdiag):
@@ -56,7 +57,7 @@ def test_equilibrium_is_the_minimum_of_the_independently_written_energy(tiny):
     # active-set Newton must land on the minimiser of the energy written out channel by channel
     case, ms, scene = tiny
     h_min = case["mechanics"]["h_min_fraction"] * ms.channels.half_width.mean()
-    mech = ReferenceMechanics(scene, case["material"], h_min, regularisation=1e-6, viscoplastic=False)
+    mech = ReferenceMechanics(scene, case.settings.material, h_min, viscoplastic=False, regularisation=1e-6)
     rng = np.random.default_rng(0)
     p_rel = rng.uniform(-2e6, 0.5e6, len(scene.pairs))
     st = mech.advance(p_rel, np.zeros(len(p_rel), bool), 0.5)
@@ -90,7 +91,7 @@ def test_equilibrium_is_the_minimum_of_the_independently_written_energy(tiny):
 def test_two_grains_pulled_together_overlap_p_A_over_kn_exactly():
     # the regularisation drag eps k (2 h0) is the only error: eps = 1e-12 makes it 2e-10 of p A
     sc = two_grains()
-    mech = ReferenceMechanics(sc, MAT, 1e-7, regularisation=1e-12, viscoplastic=False)
+    mech = ReferenceMechanics(sc, MAT, 1e-7, viscoplastic=False, regularisation=1e-12)
     p = -1e6
     st = mech.advance(np.array([p]), np.array([False]), 0.05)
     assert st.overlap[0] == pytest.approx(-p * 1e-8 / (E * 1e-8 / 1e-4), rel=1e-9, abs=0)
@@ -112,7 +113,7 @@ def test_a_grain_left_without_support_is_determined_and_the_drag_vanishes_with_e
     p_rel = np.where(torn, 0.0, -3e5)
     ratios, qs = [], []
     for eps in (1e-4, 1e-6, 1e-8):
-        mech = ReferenceMechanics(scene, case["material"], h_min, regularisation=eps, viscoplastic=False)
+        mech = ReferenceMechanics(scene, case.settings.material, h_min, viscoplastic=False, regularisation=eps)
         mech.advance(p_rel, torn, 0.5)
         ratios.append(mech.last_regularisation)
         qs.append(mech.q.copy())
@@ -146,5 +147,5 @@ def test_reference_mechanics_refuses_the_bonded_model():
 
 def test_make_reference_reads_the_case(tiny):
     case, ms, _ = tiny
-    mech = make_reference(case, ms)
+    mech = reference(case, ms)
     assert mech.eps == case["mechanics"]["regularisation"] and mech.name == "reference"

@@ -266,7 +266,7 @@ def rotation_scene(r=2e-5):
 
 def exact_angle(p, r=2e-5, d=1e-4, A=1e-8, h0=1e-6):
     # members of radius 1.5 d each: YADE's contact point is midway, l_b = d / 2; k_s = E_c A / (2 h0)
-    ks = MAT["E_c"] * A / (2 * h0)
+    ks = MAT.E_c * A / (2 * h0)
     return -r * p * A / (ks * (d / 2) ** 2)
 
 
@@ -274,7 +274,7 @@ def test_reference_rotation_is_the_exact_angle():
     # linear model: exact up to the regularisation drag eps = 1e-9 (relative effect ~1e-9), tolerance 1e-6
     from adapters.mechanics.reference import ReferenceMechanics
     p = 1e3
-    mech = ReferenceMechanics(rotation_scene(), MAT, 1e-7, regularisation=1e-9, viscoplastic=False)
+    mech = ReferenceMechanics(rotation_scene(), MAT, 1e-7, viscoplastic=False, regularisation=1e-9)
     st = mech.advance(np.array([p]), np.array([False]), 1.0)
     R = mech.grain_rotation(st)
     th = exact_angle(p)
@@ -288,7 +288,7 @@ def test_yade_reports_the_grain_rotation():
     # well within 2% of the small-angle static answer (measured: 0.000%)
     from adapters.mechanics.yade import YadeMechanics
     p = 1e3
-    with YadeMechanics(rotation_scene(), MAT, {"viscoplasticity": False}, 1e-4, 0.7, 4.0, 1e-7) as mech:
+    with YadeMechanics(rotation_scene(), MAT, 1e-7, False, dt_step=1e-4, damping=0.7, mass_factor=4.0) as mech:
         st = mech.advance(np.array([p]), np.array([False]), 2.0)
         R = mech.grain_rotation(st)
     assert np.allclose(np.einsum("nij,nkj->nik", R, R), np.eye(3), atol=1e-9)

@@ -4,17 +4,22 @@
 ``cases/<name>.toml`` overlays plain values; ``key=value`` overrides (``SET=`` in make) come last.
 Everything is validated before any solver starts: an unknown key, a wrong type or a value outside its
 bounds raises :class:`CaseError` whose message names the key, the value and what is allowed.
-Nothing is clamped.
+Nothing is clamped. ``case.settings`` holds the same values as typed, frozen objects, one per section
+(``case.settings.flow.h_closed_fraction``; lists become tuples); adapters receive those sections,
+never the case itself.
 """
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import re
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, make_dataclass
 from pathlib import Path
 from typing import Any
+
+from adapters.network import FACES
 
 CASES_DIR = Path(__file__).resolve().parent.parent / "cases"
 DEFAULTS_FILE = CASES_DIR / "defaults.toml"
@@ -145,6 +150,25 @@ class Case(dict):
         section, name = dotted.split(".", 1)
         return self[section][name]
 
+    @property
+    def settings(self):
+        """The case as frozen typed settings, one dataclass per section (:func:`settings_type`):
+        ``case.settings.coupling.rel_tol``. Built from the values as they are now."""
+        sections = {s: settings_type(s, tuple((k, _field_type(v)) for k, v in fields.items()))(
+            **{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}) for s, fields in self.items()}
+        return settings_type("case", tuple((s, type(v)) for s, v in sections.items()))(**sections)
+
+
+def _field_type(value: Any) -> type:
+    return tuple if isinstance(value, list) else type(value)
+
+
+@functools.cache
+def settings_type(section: str, fields: tuple) -> type:
+    """The frozen dataclass of a section (``FlowSettings`` for [flow], fields and types as in
+    defaults.toml) or, for ``section = "case"``, of the whole case (one field per section)."""
+    return make_dataclass("".join(w.title() for w in section.split("_")) + "Settings", list(fields), frozen=True)
+
 
 def parse_override(text: str) -> tuple[str, Any]:
     """``section.key=value`` with a TOML value; a bare word is taken as a string."""
@@ -232,8 +256,6 @@ def _check_consistency(case: Case) -> None:
             raise CaseError(f"flow.flux_face = {case['flow']['flux_face']!r}: that face must have "
                             f"flow.bc_{case['flow']['flux_face']} = 'flux'")
 
-
-FACES = ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max")
 
 
 def load_case(name_or_path: str | Path, overrides: list[str] | tuple = ()) -> Case:

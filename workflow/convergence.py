@@ -50,9 +50,10 @@ def permeability_study(case, sizes, gs_list, solvers=("scipy",), log=print) -> d
     build_s, solve_s, K; one fit per (solver, gs) over the last three sizes (refined by 2) with the
     observed order, K_inf and the fan's relative error (if size 0 is in ``sizes``)."""
     from adapters.flow import make_flow_solver
-    from .config import FACES
-    from .scenes.permeability import face_mean_pressure, problem_of
-    from .solidification import Microstructure, alloy_of
+    from adapters.flow.participant import FlowParticipant
+    from adapters.network import FACES
+    from .scenes.permeability import face_mean_pressure
+    from .solidification import alloy_of
     from .solidification.channels import channel_widths
     from .solidification.microsegregation import build_table, state_at_solid_fraction
     from .solidification.tessellation import pyramids, random_nuclei, tessellate
@@ -78,12 +79,13 @@ def permeability_study(case, sizes, gs_list, solvers=("scipy",), log=print) -> d
             start_s = time.perf_counter() - t
             try:
                 for gs, st, ch in zip(gs_list, states, chans):
-                    ms = Microstructure(tess, pyr, st, ch, net, 0.0)
-                    prob = problem_of(case, ms)
+                    flow = FlowParticipant(net, len(ch.half_width), case.settings.flow, case.settings.material,
+                                           float(ch.half_width.mean()), box, solver=solver)
+                    prob = flow.steady_problem(ch.half_width)
                     t = time.perf_counter()
                     p = solver.solve(prob)
                     solve_s = time.perf_counter() - t
-                    p1 = face_mean_pressure(net, prob, p, jq)
+                    p1 = face_mean_pressure(net, prob, p, f["flux_face"])
                     p0 = next(prob.bc_value[j] for j, tp in enumerate(prob.bc_type) if tp == "pressure")
                     K = q * mat["mu_l"] * L / (p1 - p0)
                     row = {"mesh_size": size, "solver": name, "gs": float(st.gs), "n_nodes": int(net.n_nodes),
@@ -124,33 +126,25 @@ def increment_study(case, sizes, log=print) -> dict:
 
     The microstructure and the mechanics are the same for every mesh (the mechanics sees one channel
     per facet); only ``ms.network`` changes. The case's flow solver does the flow."""
-    from adapters.coupling import IncrementLoop
-    from adapters.failure import channel_graph
-    from adapters.flow import make_flow_solver
-    from adapters.mechanics import increment_time, make_mechanics_solver
+    from adapters.mechanics import increment_time
+    from .modules import Modules
     from .solidification import solidify
 
     ms = solidify(case)
-    f = case["flow"]
-    box = case["geometry"]["box"]
     rows = []
     for size in sizes:
         net, build_s = _network(ms.tess, ms.channels.facet, size)
         ms.network = net
-        graph = channel_graph(net, len(ms.channels.half_width), case["failure"]["free_faces"]) \
-            if case["effects"]["failure"] else None
-        mech = make_mechanics_solver(case, ms)
-        flow = make_flow_solver(f["solver"], net, box, f["linear_solver"], f["rtol"])
+        modules = Modules(case, ms)
         try:
-            loop = IncrementLoop(case, ms, mech, flow, graph)
+            loop = modules.loop()
             w_start = loop.width.copy()
             t = time.perf_counter()
-            res = loop.step(increment_time(case))
+            res = loop.step(increment_time(case.settings.mechanics))
             step_s = time.perf_counter() - t
         finally:
-            flow.close()
-            mech.close()
-        lab, _ = loop.clusters(w_start, res.torn)
+            modules.close()
+        lab, _ = loop.cl.clusters(w_start, res.torn)
         intact = lab >= 0
         row = {"mesh_size": size, "n_nodes": int(net.n_nodes), "n_triangles": int(len(net.triangles)),
                "build_s": build_s, "increment_s": step_s, "iterations": int(res.iterations),

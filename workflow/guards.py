@@ -22,7 +22,7 @@ from pathlib import PurePath
 
 import numpy as np
 
-FACES = ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max")
+from adapters.network import FACES
 
 
 class RunFailed(RuntimeError):

@@ -1,12 +1,16 @@
-"""Which modules a scene runs: solvers are created only for the effects the case switches on.
+"""Which modules a scene runs: solvers and effects are assembled only as the case's effects ask.
 
-A scene asks ``modules.flow()`` or ``modules.mechanics()``; the solver process starts on the first
-call and only if its effect (``effects.flow`` / ``effects.deformation``) is on, otherwise the call
-raises. So a permeability scene (flow only) never starts YADE and a dry test never starts FreeFEM.
-``started`` lists what was actually started; every summary records it.
+A scene asks ``modules.flow()`` (the flow participant), ``modules.mechanics()``, ``modules.failure()``
+or ``modules.loop()``; a solver process starts on the first call that needs it and only if its effect
+(``effects.flow`` / ``effects.deformation``) is on, otherwise the call raises. So a permeability scene
+(flow only) never starts YADE and a dry test never starts FreeFEM. ``started`` lists the solvers
+actually started (every summary records it), ``assembled`` every component in the order it was made:
+``flow:<solver>``, ``mechanics:<solver>``, ``flow participant``, ``compressibility`` (the (2h/K_l) dp/dt
+term of the participant), ``viscoplasticity`` (the Ludwik relaxation of the mechanics), ``failure rule``
+and the loop (``partitioned loop`` / ``monolithic loop``).
 With ``coupling.scheme = "monolithic"`` the mechanics is the in-process reference model whatever
 ``mechanics.solver`` says, and a coupled scene solves the flow inside its Newton system: no flow
-solver is started for it (``Modules.flow`` is then not called by the tensile scene).
+solver is started for it (its participant only assembles).
 """
 from __future__ import annotations
 
@@ -18,42 +22,97 @@ class ModuleNotEnabled(RuntimeError):
 class Modules:
     def __init__(self, case, microstructure):
         self.case = case
+        self.settings = case.settings
         self.ms = microstructure
         self.started: list[str] = []
+        self.assembled: list[str] = []
+        self._solver = None
         self._flow = None
         self._mech = None
+        self._failure = None
+
+    def flow_solver(self):
+        """The flow solver process of ``flow.solver`` (started on the first call)."""
+        if self._solver is None:
+            self._require("flow")
+            from adapters.flow import make_flow_solver
+            f = self.settings.flow
+            self._solver = make_flow_solver(f.solver, self.ms.network, self.settings.geometry.box, f.linear_solver,
+                                            f.rtol)
+            self.started.append(f"flow:{f.solver}")
+            self.assembled.append(f"flow:{f.solver}")
+        return self._solver
 
     def flow(self):
+        """The flow participant on the microstructure's network (with the flow solver, but for the
+        monolithic scheme of a coupled scene, whose participant only assembles)."""
         if self._flow is None:
-            if not self.case["effects"]["flow"]:
-                raise ModuleNotEnabled("this scene has effects.flow = false: no flow solver is started")
-            from adapters.flow import make_flow_solver
-            f = self.case["flow"]
-            self._flow = make_flow_solver(f["solver"], self.ms.network, self.case["geometry"]["box"],
-                                          f["linear_solver"], f["rtol"])
-            self.started.append(f"flow:{f['solver']}")
+            self._require("flow")
+            from adapters.flow.participant import FlowParticipant
+            s, ms = self.settings, self.ms
+            solver = None if self.monolithic and s.effects.deformation else self.flow_solver()
+            self._flow = FlowParticipant(ms.network, len(ms.channels.half_width), s.flow, s.material,
+                                         float(ms.channels.half_width.mean()), s.geometry.box,
+                                         compressible=s.effects.compressibility, solver=solver)
+            self.assembled.append("flow participant")
+            if s.effects.compressibility:
+                self.assembled.append("compressibility")
         return self._flow
 
     def mechanics(self):
         if self._mech is None:
-            if not self.case["effects"]["deformation"]:
-                raise ModuleNotEnabled("this scene has effects.deformation = false: no mechanics solver is "
-                                       "started")
+            self._require("deformation")
             from adapters.mechanics import make_mechanics_solver, make_reference
+            s = self.settings
+            args = (s.mechanics, s.material, s.geometry.box, self.ms, s.effects.viscoplasticity)
             if self.monolithic:
-                self._mech = make_reference(self.case, self.ms)
+                self._mech = make_reference(*args)
                 self.started.append("mechanics:reference")
             else:
-                self._mech = make_mechanics_solver(self.case, self.ms)
-                self.started.append(f"mechanics:{self.case['mechanics']['solver']}")
+                self._mech = make_mechanics_solver(*args)
+                self.started.append(f"mechanics:{s.mechanics.solver}")
+            self.assembled.append(self.started[-1])
+            if s.effects.viscoplasticity:
+                self.assembled.append("viscoplasticity")
         return self._mech
+
+    def failure(self):
+        """The failure rule, or None with effects.failure off."""
+        if self._failure is None and self.settings.effects.failure:
+            from adapters.failure import failure_rule
+            s, ms = self.settings, self.ms
+            self._failure = failure_rule(ms.network, len(ms.channels.half_width), s.failure, s.material)
+            self.assembled.append("failure rule")
+        return self._failure
+
+    def loop(self, imposed_pressure=None):
+        """The increment loop of a tensile or suction scene: the monolithic scheme for a coupled scene with
+        ``coupling.scheme = "monolithic"``, else the partitioned loop (without flow: the channels carry
+        ``imposed_pressure`` or p_a)."""
+        s = self.settings
+        mech = self.mechanics()
+        flow = self.flow() if s.effects.flow else None
+        failure = self.failure()
+        if self.monolithic and flow is not None:
+            from adapters.coupling.monolithic import MonolithicLoop
+            self.assembled.append("monolithic loop")
+            return MonolithicLoop(s.coupling, s.material, self.ms, mech, flow, failure)
+        from adapters.coupling import IncrementLoop
+        self.assembled.append("partitioned loop")
+        return IncrementLoop(s.coupling, s.material, self.ms, mech, flow, failure, s.mechanics.ke_ratio_max,
+                             imposed_pressure=imposed_pressure)
+
+    def _require(self, effect: str) -> None:
+        if not getattr(self.settings.effects, effect):
+            what = {"flow": "flow", "deformation": "mechanics"}[effect]
+            raise ModuleNotEnabled(f"this scene has effects.{effect} = false: no {what} solver is started")
 
     @property
     def monolithic(self) -> bool:
-        return self.case["coupling"]["scheme"] == "monolithic"
+        return self.settings.coupling.scheme == "monolithic"
 
     def close(self) -> None:
-        for s in (self._flow, self._mech):
+        for s in (self._solver, self._mech):
             if s is not None:
                 s.close()
-        self._flow = self._mech = None
+        self._solver = self._mech = self._flow = None

@@ -35,11 +35,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
 
-from ..failure import apply_failure
-from ..flow.base import FlowProblem, isolated_nodes
+from ..failure import channel_graph
 from .acceleration import converged, make_accelerator
+from .clusters import Clusters
 
 
 class CouplingDiverged(RuntimeError):
@@ -153,189 +152,69 @@ class Bracket:
         return x
 
 
-def crack_front(network, prob: FlowProblem) -> np.ndarray:
-    """Nodes shared by a torn triangle and an intact wet one (the liquid meets the crack's air there)."""
-    from ..flow.base import wet_mask
-    tri_torn = prob.torn
-    front = np.zeros(network.n_nodes, dtype=bool)
-    if tri_torn.any():
-        in_torn = np.zeros(network.n_nodes, dtype=bool)
-        in_torn[network.triangles[tri_torn].ravel()] = True
-        in_wet = np.zeros(network.n_nodes, dtype=bool)
-        in_wet[network.triangles[wet_mask(prob)].ravel()] = True
-        front = in_torn & in_wet
-    return front
+def step_with_halvings(attempt, restore, dt: float, max_halvings: int) -> IncrementResult:
+    """``attempt(dt)``; an increment that raises :class:`CouplingDiverged` is retried from the saved state
+    (``restore()``) with dt/2, up to ``max_halvings`` times, then the error is raised with the count."""
+    halvings = 0
+    while True:
+        try:
+            res = attempt(dt)
+            res.halvings = halvings
+            return res
+        except CouplingDiverged as exc:
+            if halvings >= max_halvings:
+                raise CouplingDiverged(f"{exc}; gave up after {halvings} halvings of the increment "
+                                       f"(coupling.max_halvings = {max_halvings})", exc.tears,
+                                       exc.reason) from None
+            restore()
+            halvings += 1
+            dt /= 2
 
 
-def solve_with_crack_front(flow, prob: FlowProblem, network, p_a: float, passes: int = 20) -> np.ndarray:
-    """Flow solve with p <= p_a on the crack front: the meniscus there holds suction (up to the failure
-    criterion) but no over-pressure, liquid pushed above p_a is expelled into the crack. Active set:
-    front nodes found above p_a are held at p_a and the problem solved again (monotone)."""
-    front = crack_front(network, prob)
-    base = prob.held.copy()
-    extra = np.zeros(network.n_nodes, dtype=bool)
-    for _ in range(passes):
-        prob.held = base | extra
-        p = flow.solve(prob)
-        over = front & ~extra & (p > p_a)
-        if not over.any():
-            return p
-        extra |= over
-    return p
-
-
-def channel_mean_operator(network, n_channels: int) -> sp.csr_matrix:
-    """P (C x n_nodes): P @ p is the area-weighted mean of the P1 pressure over each channel."""
-    area = network.tri_area()
-    tri = network.triangles
-    rows = np.repeat(network.tri_channel, 3)
-    cols = tri.ravel()
-    vals = np.repeat(area / 3.0, 3)
-    P = sp.csr_matrix((vals, (rows, cols)), shape=(n_channels, network.n_nodes))
-    a_ch = np.bincount(network.tri_channel, weights=area, minlength=n_channels)
-    return sp.diags(1.0 / np.maximum(a_ch, 1e-300)) @ P
+def liquid_clusters(ms, flow, failure, p_a: float) -> Clusters:
+    """The clusters of the microstructure ``ms`` under ``flow``'s wet rule, linked along the failure rule's
+    channel graph (or a graph of its own without failure)."""
+    C = len(ms.channels.half_width)
+    graph = failure.graph if failure is not None else channel_graph(ms.network, C, [])
+    return Clusters(graph.adjacency, ms.tess.facet_area[ms.channels.facet], flow.wet, ms.network, p_a)
 
 
 class IncrementLoop:
-    def __init__(self, case, ms, mech, flow=None, graph=None, imposed_pressure=None):
-        self.case = case
+    """The partitioned loop. ``coupling`` and ``material`` are the case's [coupling] and [material]
+    settings, ``ms`` the microstructure, ``mech`` a mechanics solver, ``flow`` the flow participant
+    (None: the channels carry ``imposed_pressure``, or p_a), ``failure`` the failure rule (None: no
+    tears), ``ke_ratio_max`` the largest kinetic/elastic energy ratio of an accepted increment."""
+
+    def __init__(self, coupling, material, ms, mech, flow=None, failure=None, ke_ratio_max: float = 1e-2,
+                 imposed_pressure=None):
         self.ms = ms
         self.mech = mech
         self.flow = flow
-        self.graph = graph
-        mat = case["material"]
-        self.p_a = mat["p_a"]
-        self.gamma = mat["gamma_cos_theta"]
-        cp = case["coupling"]
-        self.cp = cp
+        self.failure = failure
+        self.p_a = material.p_a
+        self.gamma = material.gamma_cos_theta
+        self.cp = coupling
         C = len(ms.channels.half_width)
         self.C = C
         self.torn = np.zeros(C, dtype=bool)
         self.width = 2 * ms.channels.half_width.copy()
         self.p_channel = np.full(C, self.p_a if imposed_pressure is None else imposed_pressure, dtype=float)
         self.p_nodal = None
-        self.acc = make_accelerator(cp["acceleration"], cp["relaxation"])
+        self.acc = make_accelerator(coupling.acceleration, coupling.relaxation)
         if flow is not None:
-            self._init_flow(graph)
-        self.compressible = case["effects"]["compressibility"]
-        self.h_closed = case["flow"]["h_closed_fraction"] * float(ms.channels.half_width.mean())
-        self.K_l = case["material"]["K_l"]
-        self.p_limit = self.K_l      # the monolithic scheme's bound on a cluster pressure [Pa]
-        self.failure = case["effects"]["failure"]
-        self.cascade_held = case["failure"]["cascade"] == "held_pressure"
-        self.ke_ratio_max = case["mechanics"]["ke_ratio_max"]
-
-    def _init_flow(self, graph):
-        ms, C = self.ms, self.C
-        self.P = channel_mean_operator(ms.network, C)
-        self.p_nodal = np.full(ms.network.n_nodes, self.p_a)
-        if graph is None:
-            from ..failure import channel_graph
-            graph = channel_graph(ms.network, C, [])
-        self.adjacency = graph.adjacency
-        self.area = ms.tess.facet_area[ms.channels.facet]
-
-    # --- flow half of the operator --------------------------------------------------------------
-    def flow_problem(self, width, wdot, torn, dt, wet=None) -> FlowProblem:
-        """The flow problem of an iterate: widths, their rates, isolated nodes held at p_a. ``wet`` (per
-        triangle) imposes the wet set: h is raised just above h_closed where wet, set to 0 where not."""
-        net = self.ms.network
-        mat = self.case["material"]
-        h = 0.5 * width[net.tri_channel]
-        if wet is not None:
-            h = np.where(wet, np.maximum(h, self.h_closed * (1 + 1e-9) + 1e-300), 0.0)
-        prob = FlowProblem(h=h, source=wdot[net.tri_channel], p_old=self.p_nodal,
-                           mu=mat["mu_l"], K_l=mat["K_l"], inv_dt=(1.0 / dt) if self.compressible else 0.0,
-                           bc_type=self._bc_types(), bc_value=self._bc_values(), torn=torn[net.tri_channel],
-                           h_closed=self.h_closed)
-        prob.held = isolated_nodes(net, prob)
-        prob.held_value = np.full(net.n_nodes, self.p_a)
-        return prob
-
-    def flow_pressure(self, width, wdot, torn, dt):
-        net = self.ms.network
-        prob = self.flow_problem(width, wdot, torn, dt)
-        p = solve_with_crack_front(self.flow, prob, net, self.p_a)
-        pc = self.P @ p
-        pc[torn] = self.p_a
-        return pc, p
-
-    def _bc_types(self):
-        from workflow.config import FACES
-        return tuple(self.case["flow"][f"bc_{f}"] for f in FACES)
-
-    def _bc_values(self):
-        from workflow.config import FACES
-        return tuple(self.case["flow"][f"value_{f}"] for f in FACES)
+            self.cl = liquid_clusters(ms, flow, failure, self.p_a)
+            self.h_closed = flow.h_closed
+            self.p_nodal = np.full(ms.network.n_nodes, self.p_a)
+        self.K_l = material.K_l
+        self.ke_ratio_max = ke_ratio_max
 
     def mech_input(self, x, torn):
         """Relative pressure per channel for the mechanics: p_c - p_a, zero on torn channels."""
         return np.where(torn, 0.0, x - self.p_a)
 
-    def clusters(self, width, torn):
-        """Label of the liquid cluster of each channel (-1: torn or closed) and their count."""
-        from scipy.sparse.csgraph import connected_components
-        wet = (0.5 * width > self.h_closed) & ~torn
-        idx = np.nonzero(wet)[0]
-        lab = -np.ones(self.C, dtype=np.int64)
-        if len(idx) == 0:
-            return lab, 0
-        m, sub = connected_components(self.adjacency[idx][:, idx], directed=False)
-        lab[idx] = sub
-        return lab, m
-
-    def cluster_mean(self, pc, lab, m):
-        sel = lab >= 0
-        num = np.bincount(lab[sel], weights=(self.area * pc)[sel], minlength=m)
-        den = np.bincount(lab[sel], weights=self.area[sel], minlength=m)
-        return num / den
-
-    def extend_labels(self, lab, width, torn):
-        """``lab`` (clusters at the start of the round) extended to the channels wet at ``width`` that are
-        connected to a labelled channel: each cluster of the wet set at ``width`` takes the label its
-        channels already carry (the most frequent, if it joins several); clusters with no labelled
-        channel (pockets that opened on their own) stay -1, their pressure is the flow's own."""
-        lab_end, m_end = self.clusters(width, torn)
-        out = lab.copy()
-        for e in range(m_end):
-            members = lab_end == e
-            known = lab[members & (lab >= 0)]
-            if len(known):
-                out[members & (lab < 0)] = np.bincount(known).argmax()
-        return out
-
-    def _shift_nodal(self, p_nodal, lab, shift):
-        """Add each cluster's pressure shift to the nodes of its triangles (held nodes unchanged)."""
-        net = self.ms.network
-        tri_lab = lab[net.tri_channel]
-        out = p_nodal.copy()
-        sel = tri_lab >= 0
-        node_shift = np.zeros(net.n_nodes)
-        node_shift[net.triangles[sel].ravel()] = np.repeat(shift[tri_lab[sel]], 3)
-        return out + node_shift
-
-    def expand(self, x, lab):
-        out = np.full(len(lab), self.p_a, dtype=float)
-        sel = lab >= 0
-        out[sel] = x[lab[sel]]
-        return out
-
     # --- one increment ------------------------------------------------------------------------
     def step(self, dt: float) -> IncrementResult:
-        halvings = 0
-        while True:
-            try:
-                res = self._try(dt)
-                res.halvings = halvings
-                return res
-            except CouplingDiverged as exc:
-                if halvings >= self.cp["max_halvings"]:
-                    raise CouplingDiverged(f"{exc}; gave up after {halvings} halvings of the increment "
-                                           f"(coupling.max_halvings = {self.cp['max_halvings']})", exc.tears,
-                                           exc.reason) from None
-                self.mech.restore()
-                halvings += 1
-                dt /= 2
+        return step_with_halvings(self._try, self.mech.restore, dt, self.cp.max_halvings)
 
     def _try(self, dt: float) -> IncrementResult:
         mech = self.mech
@@ -348,8 +227,8 @@ class IncrementLoop:
         mech.save()
         w_start = self.width.copy()
         torn = self.torn.copy()
-        lab, m = self.clusters(w_start, torn)
-        x = self.cluster_mean(self.p_channel, lab, m)
+        lab, m = self.cl.clusters(w_start, torn)
+        x = self.cl.cluster_mean(self.p_channel, lab, m)
         self.acc.start_increment()
         residuals, vol_residuals = [], []
         n_new = 0
@@ -363,15 +242,15 @@ class IncrementLoop:
             if not first:
                 mech.restore()
             first = False
-            p_mech = self.mech_input(self.expand(x, lab), torn)
+            p_mech = self.mech_input(self.cl.expand(x, lab), torn)
             st = mech.advance(p_mech, torn, dt)
             if st.kinetic_state > max(st.elastic, 1e-300):
                 raise CouplingDiverged(f"the mechanics lost equilibrium (non-affine kinetic energy "
                                        f"{st.kinetic_state:.3e} J > elastic {st.elastic:.3e} J at the end of the "
                                        f"increment)", n_new, "equilibrium")
             wdot = (st.width - w_start) / dt
-            pc, p_nodal = self.flow_pressure(st.width, wdot, torn, dt)
-            hx = self.cluster_mean(pc, lab, m)
+            pc, p_nodal = self.flow.solve(st.width, wdot, torn, dt, self.p_nodal)
+            hx = self.cl.cluster_mean(pc, lab, m)
             if not (np.all(np.isfinite(hx)) and np.all(np.isfinite(p_nodal))):
                 raise CouplingDiverged("non-finite pressure in the coupling iterations", n_new, "pressure")
             # (an answer H beyond K_l from a tiny cluster is no reason to stop: it only narrows the bracket,
@@ -381,23 +260,23 @@ class IncrementLoop:
             rho = self.volume_residual(x, hx, st.width, lab, m, motion)
             bracket.update(x, x - hx)
             x_new = bracket.safeguard(self.acc.next(x, hx), x)
-            ok, rel, rms = converged(x, x_new if self.acc.name != "constant" else hx, self.cp["rel_tol"],
-                                     self.cp["abs_tol"])
+            ok, rel, rms = converged(x, x_new if self.acc.name != "constant" else hx, self.cp.rel_tol,
+                                     self.cp.abs_tol)
             # the update alone is no proof: the first step of a round is a plain relaxation (its size says
             # nothing), and the mechanics must have carried these very pressures with a volume balance
             # that closes (verified), quasi-statically
-            balanced = rho <= self.cp["volume_tol"]
+            balanced = rho <= self.cp.volume_tol
             # where the DEM's response jumps (a contact switching, a grain snapping) f = x - H may change
             # sign with no root: a bracket narrower than volume_tol x abs_tol (1 Pa by default) pins the
             # pressure there (what is left is the jump, not an error of the iteration)
-            pinned = bracket.width() <= self.cp["volume_tol"] * self.cp["abs_tol"]
+            pinned = bracket.width() <= self.cp.volume_tol * self.cp.abs_tol
             verified = ok and k > 0 and bool(np.all(balanced | pinned))
             if ok and k > 0 and not verified:
                 # the update is small but the volume does not balance yet: never evaluate the same point
                 # again, step on the bracket (or towards H while it is still open, a step that grows 4x
                 # with every stall: a soft cluster's gain is far from the stiff one relaxation is set for)
                 stalls += 1
-                omega = min(1.0, self.cp["relaxation"] * 4.0 ** stalls)
+                omega = min(1.0, self.cp.relaxation * 4.0 ** stalls)
                 x_new = bracket.step(x, hx, omega, ~(balanced | pinned))
             residuals.append(rel)
             vol_residuals.append(float(rho.max(initial=0.0)))
@@ -411,16 +290,15 @@ class IncrementLoop:
                 # channels that opened during the increment join the cluster they connect to, and so take
                 # its correction too (left alone they kept the flow's unconverged uniform part: +1-2 MPa
                 # beside -16 kPa neighbours in gs094's first increment)
-                lab_f = self.extend_labels(lab, st.width, torn)
-                pc = np.where(lab_f >= 0, pc - self.expand(hx, lab_f) + self.expand(x, lab_f), pc)
-                if self.graph is not None and self.failure:
-                    new = apply_failure(self.graph, pc, 0.5 * st.width, torn, self.gamma, self.p_a,
-                                        cascade=self.cascade_held)
+                lab_f = self.cl.extend_labels(lab, st.width, torn)
+                pc = np.where(lab_f >= 0, pc - self.cl.expand(hx, lab_f) + self.cl.expand(x, lab_f), pc)
+                if self.failure is not None:
+                    new = self.failure.apply(pc, 0.5 * st.width, torn)
                     if (new & ~torn).any():
                         n_new += int((new & ~torn).sum())
                         torn = new
-                        lab_new, m = self.clusters(st.width, torn)
-                        x = self.cluster_mean(pc, lab_new, m)
+                        lab_new, m = self.cl.clusters(st.width, torn)
+                        x = self.cl.cluster_mean(pc, lab_new, m)
                         lab = lab_new
                         # the operator changed (other channels, other clusters): what the accelerator
                         # learnt about the old one would mislead it
@@ -428,9 +306,9 @@ class IncrementLoop:
                         bracket, motion, stalls = self.bracket(m), None, 0
                         k = 0
                         continue
-                p_nodal = self._shift_nodal(p_nodal, lab_f, x - hx)
+                p_nodal = self.cl.shift_nodal(p_nodal, lab_f, x - hx)
                 break
-            if k >= self.cp["max_iterations"]:
+            if k >= self.cp.max_iterations:
                 raise CouplingDiverged(f"coupling did not converge in {k} iterations (last change "
                                        f"{rel:.3e} relative, {rms:.3e} Pa RMS, volume residual "
                                        f"{vol_residuals[-1]:.3e})", n_new)
@@ -450,7 +328,7 @@ class IncrementLoop:
     def swept_volume(self, width, w_start, lab, m) -> np.ndarray:
         """Per cluster: M_j = sum A_c |w_c - w_c,start| [m3], the volume the channel walls swept."""
         sel = lab >= 0
-        return np.bincount(lab[sel], weights=(self.area * np.abs(width - w_start))[sel], minlength=m)
+        return np.bincount(lab[sel], weights=(self.cl.area * np.abs(width - w_start))[sel], minlength=m)
 
     def volume_residual(self, x, hx, width, lab, m, motion) -> np.ndarray:
         """Per cluster: the liquid volume the flow and the mechanics disagree on, over the volume the
@@ -467,11 +345,11 @@ class IncrementLoop:
         if m == 0:
             return np.zeros(0)
         sel = lab >= 0
-        V = np.bincount(lab[sel], weights=(self.area * width)[sel], minlength=m)
+        V = np.bincount(lab[sel], weights=(self.cl.area * width)[sel], minlength=m)
         dV = V * np.abs(hx - x) / self.K_l
         # floor: the compression of an abs_tol change of pressure (an increment whose walls hardly move
         # must still balance to ~volume_tol x abs_tol in pressure)
-        return dV / (motion + V * self.cp["abs_tol"] / self.K_l + 1e-300)
+        return dV / (motion + V * self.cp.abs_tol / self.K_l + 1e-300)
 
     def _check_quasi_static(self, st, n_new):
         """An accepted increment must be quasi-static: the non-affine kinetic energy of the grains below
@@ -483,13 +361,21 @@ class IncrementLoop:
     # --- checkpoint (workflow/checkpoint.py) ---------------------------------------------------
     def checkpoint_state(self) -> dict:
         """The loop's state between increments (plain arrays and numbers), its accelerator's included."""
-        return {"torn": self.torn.copy(), "width": self.width.copy(), "p_channel": self.p_channel.copy(),
-                "p_nodal": None if self.p_nodal is None else self.p_nodal.copy(),
-                "acc": self.acc.checkpoint_state()}
+        return {**interface_state(self), "acc": self.acc.checkpoint_state()}
 
     def restore_state(self, d: dict) -> None:
-        self.torn = np.array(d["torn"], dtype=bool)
-        self.width = np.array(d["width"], dtype=float)
-        self.p_channel = np.array(d["p_channel"], dtype=float)
-        self.p_nodal = None if d["p_nodal"] is None else np.array(d["p_nodal"], dtype=float)
+        restore_interface(self, d)
         self.acc.restore_state(d["acc"])
+
+
+def interface_state(loop) -> dict:
+    """What a loop carries from one increment to the next: torn set, widths, channel and nodal pressures."""
+    return {"torn": loop.torn.copy(), "width": loop.width.copy(), "p_channel": loop.p_channel.copy(),
+            "p_nodal": None if loop.p_nodal is None else loop.p_nodal.copy()}
+
+
+def restore_interface(loop, d: dict) -> None:
+    loop.torn = np.array(d["torn"], dtype=bool)
+    loop.width = np.array(d["width"], dtype=float)
+    loop.p_channel = np.array(d["p_channel"], dtype=float)
+    loop.p_nodal = None if d["p_nodal"] is None else np.array(d["p_nodal"], dtype=float)

@@ -38,10 +38,9 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ..failure import apply_failure
-from ..flow.base import stiffness
-from ..flow.scipy_solver import ScipyFlow
-from .loop import CouplingDiverged, IncrementLoop, IncrementResult, crack_front
+from ..flow.base import is_wet, stiffness_pattern
+from .loop import (CouplingDiverged, IncrementResult, interface_state, liquid_clusters, restore_interface,
+                   step_with_halvings)
 
 
 def cluster_parts(P: sp.csr_matrix, lab: np.ndarray, m: int, area: np.ndarray):
@@ -63,31 +62,57 @@ def cluster_load(P, lab, m, area, p, p_a):
     return np.where(lab >= 0, E @ (MP @ p) - p_a, 0.0)
 
 
-class MonolithicLoop(IncrementLoop):
-    """Same interface and halving as :class:`IncrementLoop`; ``mech`` must be the reference mechanics.
+class MonolithicLoop:
+    """Same interface and halving as :class:`~adapters.coupling.loop.IncrementLoop`, composed of the
+    reference mechanics ``mech`` (its operators: :meth:`ReferenceMechanics.gap`, ``width``, ``raw_width``,
+    ``internal_force``, ``regularisation_force``, ``stiffness``, ``pressure_load``, ``prescribed``,
+    ``accept``, the opening operator ``Bw`` and the ``fixed`` degrees of freedom), the flow participant
+    ``flow`` (its problems, crack front, channel means and assembly), the failure rule ``failure`` (None:
+    no tears) and the liquid clusters. ``coupling`` and ``material`` are the case's settings.
     ``IncrementResult.residuals`` holds the backward error reached in each tear round."""
 
-    def __init__(self, case, ms, mech, graph=None):
-        super().__init__(case, ms, mech, flow=None, graph=graph)
-        self._init_flow(graph)
-        self.assembly = ScipyFlow(ms.network, case["geometry"]["box"])   # assembly only, never solves
-        self.tol = case["coupling"]["newton_tol"]
-        self.max_it = case["coupling"]["newton_max_iterations"]
-        self.mu = case["material"]["mu_l"]
-        self.K_l = case["material"]["K_l"]
+    def __init__(self, coupling, material, ms, mech, flow, failure=None):
+        self.ms = ms
+        self.mech = mech
+        self.flow = flow
+        self.failure = failure
+        self.cp = coupling
+        self.p_a = material.p_a
+        self.K_l = material.K_l
+        self.p_limit = material.K_l      # the bound on a pressure of the Newton iterates [Pa]
+        self.mu = material.mu_l
+        C = len(ms.channels.half_width)
+        self.C = C
+        self.torn = np.zeros(C, dtype=bool)
+        self.width = 2 * ms.channels.half_width.copy()
+        self.p_channel = np.full(C, self.p_a, dtype=float)
+        self.p_nodal = np.full(ms.network.n_nodes, self.p_a)
+        self.cl = liquid_clusters(ms, flow, failure, self.p_a)
+        self.h_closed = flow.h_closed
+        self.tol = coupling.newton_tol
+        self.max_it = coupling.newton_max_iterations
         net = ms.network
         self.tri_third = net.tri_area() / 3.0
         self._wet = None
-        self.d_mean = float(mech.d.mean())
-        stiffness(net, np.zeros(len(net.triangles)))         # caches the P1 pattern: G_t per triangle
-        self.G = net._stiffness_pattern.G
+        self.d_mean = mech.mean_distance
+        self.G = stiffness_pattern(net).G          # the P1 pattern: G_t per triangle
+
+    def step(self, dt: float) -> IncrementResult:
+        return step_with_halvings(self._try, self.mech.restore, dt, self.cp.max_halvings)
+
+    def checkpoint_state(self) -> dict:
+        """The scheme's state between increments (plain arrays)."""
+        return interface_state(self)
+
+    def restore_state(self, d: dict) -> None:
+        restore_interface(self, d)
 
     def _flow_jacobian(self, prob, p, w, dt) -> sp.csr_matrix:
         """dR_f/dw (n_nodes x C) at the current iterate (no h-derivative where the imposed wet set holds h)."""
         net = self.ms.network
         G = self.G
         tri = net.triangles
-        wet = (prob.h > prob.h_closed) & ~prob.torn
+        wet = is_wet(prob.h, prob.h_closed, prob.torn)
         t = np.nonzero(wet)[0]
         h = prob.h[t]
         live = (0.5 * w[net.tri_channel[t]] > prob.h_closed).astype(float)[:, None]     # h is not held
@@ -103,11 +128,11 @@ class MonolithicLoop(IncrementLoop):
         """Residuals of both balances at (q, p); held nodes take their held value."""
         mech = self.mech
         fq = ~mech.fixed
-        w_raw = 2 * mech.scene.h0 + mech.Bw @ q
+        w_raw = mech.raw_width(q)
         w = np.maximum(w_raw, 0.0)
-        prob = self.flow_problem(w, (w - w_start) / dt, torn, dt, wet=self._wet)
+        prob = self.flow.increment_problem(w, (w - w_start) / dt, torn, dt, self.p_nodal, wet=self._wet)
         prob.held = prob.held | front_held
-        A, b, held, value = self.assembly.assemble(prob)
+        A, b, held, value = self.flow.assemble(prob)
         p = p.copy()
         p[held] = value[held]
         fp = ~held
@@ -125,7 +150,7 @@ class MonolithicLoop(IncrementLoop):
         # reaction at the held front nodes: the volume rate the crack would have to supply [m3/s]
         supply = (A @ p - b)[front_held]
         return dict(q=q, p=p, prob=prob, A=A, held=held, w=w, w_raw=w_raw, R_m=R_m, R_f=R_f, m_scale=m_scale,
-                    f_scale=f_scale, front=crack_front(self.ms.network, prob), supply=supply)
+                    f_scale=f_scale, front=self.flow.crack_front(prob), supply=supply)
 
     def _solve_round(self, dt, torn, lab, m, w_start, q, p, q_start, t_end, L):
         """One torn set: Newton from the current iterate; if that fails, continuation in the
@@ -155,14 +180,12 @@ class MonolithicLoop(IncrementLoop):
         it no longer changes: switching it inside Newton makes the residual jump (nodes become held)."""
         net = self.ms.network
         tri_torn = torn[net.tri_channel]
-        w0 = np.maximum(2 * self.mech.scene.h0 + self.mech.Bw @ q, 0.0)
-        self._wet = (0.5 * w0[net.tri_channel] > self.h_closed) & ~tri_torn
+        self._wet = is_wet(0.5 * self.mech.width(q)[net.tri_channel], self.h_closed, tri_torn)
         total = 0
         for _ in range(passes):
             q, p, its, be = self._newton(dt, torn, lab, m, w_start, q, p, q_start, t_end, L)
             total += its
-            w = np.maximum(2 * self.mech.scene.h0 + self.mech.Bw @ q, 0.0)
-            wet = (0.5 * w[net.tri_channel] > self.h_closed) & ~tri_torn
+            wet = is_wet(0.5 * self.mech.width(q)[net.tri_channel], self.h_closed, tri_torn)
             switching = int((wet != self._wet).sum())
             if switching == 0:
                 return q, p, total, be
@@ -174,7 +197,7 @@ class MonolithicLoop(IncrementLoop):
         """Newton on (q, p) for a fixed torn set with Armijo backtracking on the scaled residuals.
         Returns q, p, iterations and the backward error reached."""
         mech = self.mech
-        MP, E = cluster_parts(self.P, lab, m, self.area)
+        MP, E = cluster_parts(self.flow.P, lab, m, self.cl.area)
         LE = -(L @ E).tocsr()
         in_cluster = lab >= 0
         fq = ~mech.fixed
@@ -266,7 +289,7 @@ class MonolithicLoop(IncrementLoop):
         q_start = mech.q.copy()
         t_end = mech.time + dt
         L = mech.pressure_load(q_start)
-        lab, m = self.clusters(w_start, torn)
+        lab, m = self.cl.clusters(w_start, torn)
         q, p = q_start.copy(), self.p_nodal.copy()
         n_new, total, errors = 0, 0, []
         while True:
@@ -276,19 +299,17 @@ class MonolithicLoop(IncrementLoop):
                 raise CouplingDiverged(str(exc), n_new, exc.reason) from None
             total += its
             errors.append(be)
-            w = np.maximum(2 * mech.scene.h0 + mech.Bw @ q, 0.0)
-            pc = self.P @ p
-            pc[torn] = self.p_a
-            if self.graph is not None and self.case["effects"]["failure"]:
-                new = apply_failure(self.graph, pc, 0.5 * w, torn, self.gamma, self.p_a,
-                                    cascade=self.case["failure"]["cascade"] == "held_pressure")
+            w = mech.width(q)
+            pc = self.flow.channel_means(p, torn)
+            if self.failure is not None:
+                new = self.failure.apply(pc, 0.5 * w, torn)
                 if (new & ~torn).any():
                     n_new += int((new & ~torn).sum())
                     torn = new
-                    lab, m = self.clusters(w, torn)
+                    lab, m = self.cl.clusters(w, torn)
                     continue
             break
-        p_mech = cluster_load(self.P, lab, m, self.area, p, self.p_a)
+        p_mech = cluster_load(self.flow.P, lab, m, self.cl.area, p, self.p_a)
         st = mech.accept(q, q_start, t_end, torn, p_mech, dt)
         self.torn = torn
         self.width = st.width

@@ -78,8 +78,15 @@ def face_areas(box) -> np.ndarray:
     return np.array([Ly * Lz, Ly * Lz, Lx * Lz, Lx * Lz, Lx * Ly, Lx * Ly])
 
 
+def is_wet(h: np.ndarray, h_closed: float, torn: np.ndarray) -> np.ndarray:
+    """The wet rule: a channel (or triangle) of half-width h [m] carries liquid if h > h_closed and it is
+    not torn."""
+    return (h > h_closed) & ~torn
+
+
 def wet_mask(problem: FlowProblem) -> np.ndarray:
-    return (problem.h > problem.h_closed) & ~problem.torn
+    """The wet triangles of a problem."""
+    return is_wet(problem.h, problem.h_closed, problem.torn)
 
 
 def isolated_nodes(network, problem: FlowProblem) -> np.ndarray:
@@ -162,13 +169,14 @@ class StiffnessPattern:
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
 
 
+def stiffness_pattern(network) -> StiffnessPattern:
+    """The network's P1 stiffness geometry, built on the first call and kept with the network."""
+    return network.derived("stiffness_pattern", StiffnessPattern)
+
+
 def stiffness(network, k_tri: np.ndarray) -> sp.csr_matrix:
     """P1 stiffness of the surface network: K_ij = sum_t k_t/(4 A_t) d_i . d_j, d_i the edge opposite i."""
-    pattern = getattr(network, "_stiffness_pattern", None)
-    if pattern is None:
-        pattern = StiffnessPattern(network)
-        network._stiffness_pattern = pattern
-    return pattern.matrix(k_tri)
+    return stiffness_pattern(network).matrix(k_tri)
 
 
 def operator_parts(network, problem: FlowProblem):
@@ -213,7 +221,7 @@ def inflow_vector(network, problem: FlowProblem, box) -> list:
     # the triangle owning each boundary edge: the one with nodes 1, 2 equal to the edge
     e = network.edges
     length = np.linalg.norm(network.points[e[:, 1]] - network.points[e[:, 0]], axis=1)
-    tri_of_edge = edge_owner(network)
+    tri_of_edge = network.edge_owner()
     w = np.where(wet[tri_of_edge], 2 * problem.h[tri_of_edge], 0.0)
     for j, t in enumerate(problem.bc_type):
         load = np.zeros(n)
@@ -227,20 +235,3 @@ def inflow_vector(network, problem: FlowProblem, box) -> list:
                 np.add.at(load, e[sel, 1], contrib)
         loads.append(load)
     return loads
-
-
-def edge_owner(network) -> np.ndarray:
-    """Index of the (single) network triangle that has each boundary edge."""
-    cache = getattr(network, "edge_owner_cache", None)
-    if cache is not None:
-        return cache
-    tri = network.triangles
-    key = {}
-    for r in range(3):
-        a, b = tri[:, (r + 1) % 3], tri[:, (r + 2) % 3]
-        for t, pair in enumerate(zip(np.minimum(a, b).tolist(), np.maximum(a, b).tolist())):
-            key.setdefault(pair, t)
-    e = np.sort(network.edges, axis=1)
-    owner = np.array([key[(a, b)] for a, b in e.tolist()], dtype=np.int64)
-    network.edge_owner_cache = owner
-    return owner

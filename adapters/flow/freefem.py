@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..network import write_medit
 from ..process import SolverDied, SolverProcess
 from .base import BC_CODE, FlowProblem, FlowSolver, face_areas
 
@@ -40,7 +41,6 @@ class FreeFemFlow(FlowSolver):
 
     def __init__(self, network, box, linear_solver: str = "cg", rtol: float = 1e-12):
         super().__init__(network, linear_solver, rtol)
-        from workflow.solidification.channels import write_medit
         self.box = np.asarray(box, float)
         exe = freefem_binary()
 

@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..network import FACES
 from ..process import Closable
 
-FACES = ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max")
 
 
 @dataclass
@@ -38,33 +38,42 @@ class MechScene:
     pulled_face: int       # index into FACES, or -1
 
 
-def build_scene(case, ms) -> MechScene:
-    t = ms.tess
-    n = t.n_grains
-    face = t.boundary_face()
-    on_face = np.zeros((n, 6), dtype=bool)
-    bnd = np.nonzero(face >= 0)[0]
-    on_face[t.facet_grains[bnd, 0], face[bnd]] = True
-    mech = case["mechanics"]
+def supports(on_face: np.ndarray, mechanics, length: np.ndarray):
+    """Blocked translations (n, 3), blocked rotations (n, 3), imposed velocities (n, 3) [m/s] and the
+    pulled face (or -1) of bodies with ``on_face`` (n, 6), for the case's [mechanics] settings:
+    ``roller`` and ``pulled`` faces are symmetry planes (no normal displacement, no rotation about the
+    in-plane axes), a ``pulled`` one moves outwards at strain_rate x ``length`` [m] along its axis."""
+    n = len(on_face)
     blocked = np.zeros((n, 3), dtype=bool)
     blocked_rot = np.zeros((n, 3), dtype=bool)
     vimp = np.zeros((n, 3))
     pulled = -1
-    box = np.asarray(case["geometry"]["box"], float)
     for j, name in enumerate(FACES):
-        kind = mech[f"bc_{name}"]
+        kind = getattr(mechanics, f"bc_{name}")
         ax = j // 2
         if kind in ("roller", "pulled"):
-            # a symmetry plane: no normal displacement, no rotation about the in-plane axes
             blocked[on_face[:, j], ax] = True
             for other in range(3):
                 if other != ax:
                     blocked_rot[on_face[:, j], other] = True
         if kind == "pulled":
             sign = 1.0 if j % 2 == 1 else -1.0
-            vimp[on_face[:, j], ax] = sign * mech["strain_rate"] * box[ax]
+            vimp[on_face[:, j], ax] = sign * mechanics.strain_rate * length[ax]
             pulled = j
-    if not mech["rotations"]:
+    return blocked, blocked_rot, vimp, pulled
+
+
+def build_scene(mechanics, box, ms) -> MechScene:
+    """The lumped scene of the microstructure ``ms`` in ``box`` [m] under the [mechanics] settings."""
+    t = ms.tess
+    n = t.n_grains
+    face = t.boundary_face()
+    on_face = np.zeros((n, 6), dtype=bool)
+    bnd = np.nonzero(face >= 0)[0]
+    on_face[t.facet_grains[bnd, 0], face[bnd]] = True
+    box = np.asarray(box, float)
+    blocked, blocked_rot, vimp, pulled = supports(on_face, mechanics, box)
+    if not mechanics.rotations:
         blocked_rot[:] = True
     ch = ms.channels
     f = ch.facet

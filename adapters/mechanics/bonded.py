@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .base import FACES, MechScene, MechState, von_mises
+from .base import MechScene, MechState, supports, von_mises
 from .yade import YadeMechanics
 
 AXIAL = [(1, 0, 0), (0, 1, 0), (0, 0, 1)]
@@ -39,9 +39,11 @@ def bond_stiffness(s: np.ndarray, axis: int, E: float, nu: float) -> tuple[float
     return E * perp / s[axis], E / (2 * (1 + nu)) * perp / s[axis], perp
 
 
-def build_units(case, ms, n_sub: int):
+def build_units(mechanics, material, box, ms, n_sub: int):
+    """The bonded scene of ``ms`` in ``box`` [m], its sub-particles' grains, the channel of each member,
+    the bonds and their (k_n, k_s, A_perp)."""
     t = ms.tess
-    box = np.asarray(case["geometry"]["box"], float)
+    box = np.asarray(box, float)
     s0 = (t.grain_volume.mean() / n_sub) ** (1 / 3)
     n = np.maximum(1, np.round(box / s0).astype(int))
     s = box / n
@@ -57,7 +59,7 @@ def build_units(case, ms, n_sub: int):
         a, b = t.facet_grains[f]
         key[(min(a, b), max(a, b))] = c
     bonds, bond_k, pairs, pair_ch = [], [], [], []
-    E, nu = case["material"]["E"], case["material"]["nu"]
+    E, nu = material.E, material.nu
     for off in OFFSETS:
         o = np.array(off)
         lo = np.maximum(0, -o)
@@ -112,20 +114,9 @@ def build_units(case, ms, n_sub: int):
     for ax in range(3):
         on_face[:, 2 * ax] = idx[:, ax] == 0
         on_face[:, 2 * ax + 1] = idx[:, ax] == n[ax] - 1
-    blocked = np.zeros((len(pos), 3), dtype=bool)
-    vimp = np.zeros((len(pos), 3))
-    mech = case["mechanics"]
-    pulled = -1
-    for j, name in enumerate(FACES):
-        kind = mech[f"bc_{name}"]
-        ax = j // 2
-        if kind in ("roller", "pulled"):
-            blocked[on_face[:, j], ax] = True
-        if kind == "pulled":
-            # the outer layers are held at their centres: the deforming length is L - s (so that the
-            # RVE strain is the strain of the lattice between the supports)
-            vimp[on_face[:, j], ax] = (1.0 if j % 2 else -1.0) * mech["strain_rate"] * (box[ax] - s[ax])
-            pulled = j
+    # the outer layers are held at their centres: the deforming length is L - s (so that the RVE strain is
+    # the strain of the lattice between the supports); a sub-particle has no rotations
+    blocked, _, vimp, pulled = supports(on_face, mechanics, box - s)
     scene = MechScene(pos=pos, vol=np.full(len(pos), np.prod(s)), pairs=pairs, area=A,
                       normal=t.facet_normal[inner[pair_ch]], centroid=0.5 * (pos[pairs[:, 0]] + pos[pairs[:, 1]]),
                       h0=ms.channels.half_width[pair_ch], blocked=blocked, blocked_rot=np.ones((len(pos), 3), bool),
@@ -136,13 +127,15 @@ def build_units(case, ms, n_sub: int):
 class BondedYadeMechanics(YadeMechanics):
     name = "yade-bonded"
 
-    def __init__(self, case, ms, dt_step, damping, mass_factor, h_min, n_sub, dt_inc=None):
-        scene, self.unit_grain, self.pair_channel, self.bonds, bond_k = build_units(case, ms, n_sub)
+    def __init__(self, mechanics, material, box, ms, h_min, viscoplastic=True, *, dt_step, damping, mass_factor,
+                 dt_inc=None):
+        scene, self.unit_grain, self.pair_channel, self.bonds, bond_k = build_units(mechanics, material, box, ms,
+                                                                                   mechanics.sub_particles)
         self.channels_count = len(ms.channels.half_width)
         self.n_grains_ = ms.tess.n_grains
         self.nuclei = ms.tess.nuclei
-        super().__init__(scene, case["material"], {"viscoplasticity": case["effects"]["viscoplasticity"]}, dt_step,
-                         damping, mass_factor, h_min, extra=(self.bonds, bond_k), dt_inc=dt_inc)
+        super().__init__(scene, material, h_min, viscoplastic, dt_step=dt_step, damping=damping,
+                         mass_factor=mass_factor, extra=(self.bonds, bond_k), dt_inc=dt_inc)
 
     def _per_channel(self, v, how="mean"):
         C = self.channels_count

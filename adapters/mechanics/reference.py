@@ -56,8 +56,10 @@ def rotation_matrix(theta: np.ndarray) -> np.ndarray:
 class ReferenceMechanics(MechanicsSolver):
     name = "reference"
 
-    def __init__(self, scene: MechScene, material: dict, h_min: float, regularisation: float = 1e-6,
-                 viscoplastic: bool = True, max_newton: int = 200):
+    def __init__(self, scene: MechScene, material, h_min: float, viscoplastic: bool = True, *,
+                 regularisation: float = 1e-6, max_newton: int = 200):
+        """``material``: the case's [material] settings; ``h_min`` the lower bound of h in the shear stiffness
+        [m]; ``regularisation`` eps of the drag term."""
         s = scene
         self.scene = s
         N, C = len(s.pos), len(s.pairs)
@@ -66,9 +68,9 @@ class ReferenceMechanics(MechanicsSolver):
         dx = s.pos[b] - s.pos[a]
         self.d = np.linalg.norm(dx, axis=1)
         self.e = dx / self.d[:, None]
-        self.kn = material["E"] * s.area / self.d
-        self.ks = material["E_c"] * s.area / (2 * np.maximum(s.h0, h_min))
-        self.k_lud, self.m_lud = material["k_s"], material["m"]
+        self.kn = material.E * s.area / self.d
+        self.ks = material.E_c * s.area / (2 * np.maximum(s.h0, h_min))
+        self.k_lud, self.m_lud = material.k_s, material.m
         self.viscoplastic = viscoplastic
         self.eps = regularisation
         self.max_newton = max_newton
@@ -118,16 +120,29 @@ class ReferenceMechanics(MechanicsSolver):
         self.saved = None
         self.last_regularisation = 0.0
 
-    # ---- pieces shared with the monolithic scheme ----------------------------------------------------
+    # ---- the operators the monolithic scheme is composed of (adapters/coupling/monolithic.py) ---------
+    # gap, raw_width, width, pressure_load, stiffness, internal_force, regularisation_force, prescribed,
+    # accept; the matrices Bn, Bw, Bs; fixed (the supported degrees of freedom); eps; mean_distance
     def prescribed(self, t: float) -> np.ndarray:
+        """Values of every degree of freedom that the supports impose at time t (v_fixed t) [m, rad]."""
         return self.v_fixed * t
+
+    @property
+    def mean_distance(self) -> float:
+        """Mean nuclei distance across the channels [m] (the lever arm that makes a torque a force)."""
+        return float(self.d.mean())
 
     def gap(self, q: np.ndarray) -> np.ndarray:
         """g_c + 2 h0 + s_c: negative = the channel has closed and the contact is compressed [m]."""
         return self.Bn @ q + 2 * self.scene.h0 + self.shift
 
+    def raw_width(self, q: np.ndarray) -> np.ndarray:
+        """2 h0 + B_w q: the opening before contact (negative where the walls would interpenetrate) [m]."""
+        return 2 * self.scene.h0 + self.Bw @ q
+
     def width(self, q: np.ndarray) -> np.ndarray:
-        return np.maximum(2 * self.scene.h0 + self.Bw @ q, 0.0)
+        """Full channel width w = max(0, 2 h0 + B_w q) [m]."""
+        return np.maximum(self.raw_width(q), 0.0)
 
     def pressure_load(self, q_start: np.ndarray) -> sp.csr_matrix:
         """L (6N x C): generalised force of a unit relative pressure on each channel (moments about the

@@ -28,9 +28,13 @@ def _text(s: str) -> np.ndarray:
 class YadeMechanics(MechanicsSolver):
     name = "yade"
 
-    def __init__(self, scene: MechScene, material: dict, mech: dict, dt_step: float, damping: float,
-                 mass_factor: float, h_min: float, threads: int = 1, extra=(), dt_inc: float | None = None,
+    def __init__(self, scene: MechScene, material, h_min: float, viscoplastic: bool = True, *, dt_step: float,
+                 damping: float, mass_factor: float, threads: int = 1, extra=(), dt_inc: float | None = None,
                  settle: tuple | None = None):
+        """``material``: the case's [material] settings; ``h_min`` the lower bound of h in the shear stiffness
+        [m]; ``dt_step`` the DEM step [s]; ``dt_inc`` the full increment (None: every advance steps at
+        dt_step); ``settle`` (settle_steps, kinetic/elastic target) or None; ``extra`` the bonds of the bonded
+        model."""
         if not YADE_LIB.is_dir() or shutil.which(YADE_PY) is None:
             raise SolverDied("YADE is not installed (Debian package yade): run `make setup`")
         self.scene = scene
@@ -40,15 +44,15 @@ class YadeMechanics(MechanicsSolver):
         self.settle_steps = float(settle[0]) if settle else 0.0
         self.settle_ke = float(settle[1]) if settle else 0.0
         self.last_settle_steps = 0
-        self.viscoplastic = bool(mech.get("viscoplasticity", True))
+        self.viscoplastic = bool(viscoplastic)
         # one OpenMP thread: YADE's parallel loops busy-wait, and at these sizes threads only contend
         # with the flow solver and with other runs (measured: 1000 steps from 1.1 s to 23 s)
         env = dict(os.environ, OMP_NUM_THREADS=str(threads))
         self.proc = SolverProcess("YADE", lambda p: [YADE_PY, str(SERVER), "--in", str(p.to_child),
                                                      "--out", str(p.from_child)], cwd=SERVER.parent, env=env)
         self.proc.open_pipes(child_reads_first=True)
-        params = np.array([material["E"], material["nu"], material["E_c"], material["k_s"], material["n"],
-                           material["m"], h_min, dt_step, damping, mass_factor, material["rho_s"]])
+        params = np.array([material.E, material.nu, material.E_c, material.k_s, material.n,
+                           material.m, h_min, dt_step, damping, mass_factor, material.rho_s])
         s = scene
         out = self._call("setup", [s.pos, s.vol, s.pairs.astype(np.int64), s.area, s.normal, s.centroid, s.h0,
                                    s.blocked, s.blocked_rot, s.vimp, params, *extra])

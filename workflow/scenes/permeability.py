@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from adapters.flow import FlowProblem, channel_fluxes, face_flows, isolated_nodes
-from adapters.flow.base import edge_owner, wet_mask
+from adapters.flow import channel_fluxes, face_flows
+from adapters.flow.base import wet_mask
+from adapters.network import FACES
 
-from ..config import FACES
 from ..output import box_axes, plot_network, write_network_xdmf
 
 
@@ -21,24 +21,11 @@ def carman_kozeny(gs):
     return (1 - np.asarray(gs, float)) ** 3 / 5
 
 
-def problem_of(case, ms) -> FlowProblem:
-    net = ms.network
-    f = case["flow"]
-    h = ms.channels.half_width[net.tri_channel]
-    prob = FlowProblem(h=h, source=np.zeros(len(h)), p_old=np.zeros(net.n_nodes), mu=case["material"]["mu_l"],
-                       K_l=case["material"]["K_l"], inv_dt=0.0,
-                       bc_type=tuple(f[f"bc_{x}"] for x in FACES), bc_value=tuple(f[f"value_{x}"] for x in FACES),
-                       h_closed=f["h_closed_fraction"] * float(ms.channels.half_width.mean()))
-    held = isolated_nodes(net, prob)
-    prob.held = held
-    prob.held_value = np.full(net.n_nodes, case["material"]["p_a"])
-    return prob
-
-
-def face_mean_pressure(net, prob, p, face: int) -> float:
-    sel = net.edge_label == face + 1
+def face_mean_pressure(net, prob, p, face: str) -> float:
+    """Mean pressure on the box face ``face`` [Pa], weighted by the wet width times the length of its edges."""
+    sel = net.edges_on(face)
     e = net.edges[sel]
-    tri = edge_owner(net)[sel]
+    tri = net.edge_owner()[sel]
     w = np.where(wet_mask(prob)[tri], 2 * prob.h[tri], 0.0) * np.linalg.norm(
         net.points[e[:, 1]] - net.points[e[:, 0]], axis=1)
     pe = 0.5 * (p[e[:, 0]] + p[e[:, 1]])
@@ -48,15 +35,15 @@ def face_mean_pressure(net, prob, p, face: int) -> float:
 def run(ctx) -> dict:
     case, ms, out = ctx.case, ctx.ms, ctx.out
     net = ms.network
-    prob = problem_of(case, ms)
-    solver = ctx.modules.flow()
-    p = solver.solve(prob)
+    flow = ctx.modules.flow()
+    prob = flow.steady_problem(ms.channels.half_width)
+    p = flow.solver.solve(prob)
     f = case["flow"]
     jq = FACES.index(f["flux_face"])
     jp = next(j for j, t in enumerate(prob.bc_type) if t == "pressure")
     q = f[f"value_{f['flux_face']}"]
     p0 = prob.bc_value[jp]
-    p1 = face_mean_pressure(net, prob, p, jq)
+    p1 = face_mean_pressure(net, prob, p, f["flux_face"])
     L = case["geometry"]["box"][jq // 2]
     K = q * case["material"]["mu_l"] * L / (p1 - p0)
     gs = ms.solid.gs

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from adapters.coupling import CouplingDiverged, IncrementLoop
+from adapters.coupling import CouplingDiverged
 from adapters.mechanics import increment_time
 
 from .. import checkpoint
@@ -30,24 +30,16 @@ def run(ctx) -> dict:
     case, ms, out, log = ctx.case, ctx.ms, ctx.out, ctx.log
     kind = case["scene"]["kind"]
     mech_cfg = case["mechanics"]
-    mech = ctx.modules.mechanics()
-    scene = mech.scene
     monolithic = ctx.modules.monolithic and case["effects"]["flow"]
-    flow = ctx.modules.flow() if case["effects"]["flow"] and not monolithic else None
-    graph = None
-    if case["effects"]["failure"]:
-        from adapters.failure import channel_graph
-        graph = channel_graph(ms.network, len(ms.channels.half_width), case["failure"]["free_faces"])
     imposed = mech_cfg["imposed_pressure"] if kind == "suction" else None
-    if monolithic:
-        from adapters.coupling.monolithic import MonolithicLoop
-        loop = MonolithicLoop(case, ms, mech, graph)
-    else:
-        loop = IncrementLoop(case, ms, mech, flow, graph, imposed_pressure=imposed)
+    loop = ctx.modules.loop(imposed)
+    mech = loop.mech
+    scene = mech.scene
+    failure = ctx.modules.failure()
     reg = []
     face = scene.pulled_face
     rate = mech_cfg["strain_rate"]
-    dt0 = increment_time(case)
+    dt0 = increment_time(case.settings.mechanics)
     hist = History()
     strain, sigma_max, eps_at_max, init_strain = 0.0, -np.inf, 0.0, None
     ke_ratio = []
@@ -62,9 +54,6 @@ def run(ctx) -> dict:
     series = TensileSeries(out, ms, mech, loop, case)    # channels.xdmf, grains.xdmf, view.py
     res = None
     every = case["output"]["checkpoint_every"]
-    if every and not hasattr(loop, "checkpoint_state"):
-        log.say("no checkpoints: the monolithic scheme has none (output.checkpoint_every is ignored)")
-        every = 0
     diagonal = float(np.linalg.norm(case["geometry"]["box"]))
 
     def scene_state():          # what a checkpoint keeps of this function's running figures
@@ -118,7 +107,7 @@ def run(ctx) -> dict:
                 reg.append(mech.last_regularisation)
             ratio = st.kinetic_state / st.elastic if st.elastic > 0 else 0.0
             ke_ratio.append(ratio)
-            pcm = _pc_max(graph, loop, case)
+            pcm = failure.cavitation_pressure_max(0.5 * loop.width, loop.torn) if failure else float("nan")
             hist.add(strain=strain, stress=sigma, p_mean=_mean(res.p_channel, ~res.torn), p_min=_min(res.p_channel, ~res.torn),
                      p_c_max=pcm, n_torn=int(res.torn.sum()), iterations=res.iterations, halvings=res.halvings,
                      kinetic=st.kinetic_max, elastic=st.elastic, stress_y=st.stress(scene, 3) if mech_cfg["bc_y_max"] != "free" else np.nan,
@@ -180,14 +169,14 @@ def run(ctx) -> dict:
     if reg:
         summary["regularisation"] = mech_cfg["regularisation"]
         summary["regularisation_force_ratio_max"] = float(max(reg))
-    if flow is not None or monolithic:
+    if case["effects"]["flow"]:
         its = [r["iterations"] for r in hist.rows]
         summary.update({
             "coupling_iterations_mean": float(np.mean(its)), "coupling_iterations_max": int(np.max(its)),
             "scheme": case["coupling"]["scheme"],
             "acceleration": case["coupling"]["acceleration"] if not monolithic else None, "p_min_Pa": float(np.nanmin([r["p_min"] for r in hist.rows])),
         })
-    if graph is not None:
+    if failure is not None:
         summary["crack_initiation_strain"] = init_strain
         summary["n_torn_channels"] = int(loop.torn.sum())
     if not summary["quasi_static"]:
@@ -202,14 +191,6 @@ def _mean(p, mask):
 
 def _min(p, mask):
     return float(p[mask].min()) if mask.any() else float("nan")
-
-
-def _pc_max(graph, loop, case):
-    if graph is None:
-        return float("nan")
-    from adapters.failure import cavitation_pressure_max
-    mat = case["material"]
-    return cavitation_pressure_max(graph, 0.5 * loop.width, loop.torn, mat["gamma_cos_theta"], mat["p_a"])[0]
 
 
 class History:

@@ -10,7 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .channels import Channels, Network, build_network, channel_widths
+from adapters.network import Network
+
+from .channels import Channels, build_network, channel_widths
 from .microsegregation import Alloy, SolidState, build_table, state_at_solid_fraction
 from .tessellation import Pyramids, Tessellation, pyramids, random_nuclei, tessellate
 

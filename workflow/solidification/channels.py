@@ -8,7 +8,8 @@ V_l / A_f (not part of the flow network). Solid-liquid interface area per volume
 
 The network: each interior facet is fan-triangulated from its centroid; Voronoi vertices are shared,
 so the facets meeting at a triple line share its nodes (mass is conserved along it by the P1
-assembly). Network edges lying on a box face are labelled with the face (1..6 = x_min..z_max).
+assembly). Network edges lying on a box face are labelled with the face (1..6 = x_min..z_max). The
+network type itself (and its medit writer) is adapters/network.py, read by every solver.
 """
 from __future__ import annotations
 
@@ -16,7 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .tessellation import FACE_NAMES, Pyramids, Tessellation
+from adapters.network import Network
+
+from .tessellation import Pyramids, Tessellation
 
 
 @dataclass
@@ -38,25 +41,6 @@ def channel_widths(t: Tessellation, p: Pyramids, pyramid_fs: np.ndarray) -> Chan
     film = per_facet[outer] / t.facet_area[outer]
     Ss = 2.0 * t.facet_area[inner].sum() / float(np.prod(t.box))
     return Channels(h, inner, film, outer, float(vl.sum()), Ss)
-
-
-@dataclass
-class Network:
-    """Triangulated mid-surfaces of the interior channels (a non-manifold surface mesh)."""
-    points: np.ndarray         # (n_nodes, 3) [m]
-    triangles: np.ndarray      # (n_tri, 3) node ids
-    tri_channel: np.ndarray    # (n_tri,) channel index (position in Channels.facet)
-    edges: np.ndarray          # (n_bedge, 2) boundary edges (on a box face)
-    edge_label: np.ndarray     # (n_bedge,) 1..6 = x_min, x_max, y_min, y_max, z_min, z_max
-    node_face: np.ndarray      # (n_nodes, 6) bool: node lies on box face j
-
-    @property
-    def n_nodes(self) -> int:
-        return len(self.points)
-
-    def tri_area(self) -> np.ndarray:
-        a, b, c = (self.points[self.triangles[:, k]] for k in range(3))
-        return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
 
 
 def build_network(t: Tessellation, channel_facets: np.ndarray) -> Network:
@@ -89,19 +73,3 @@ def build_network(t: Tessellation, channel_facets: np.ndarray) -> Network:
     edges = e[on]
     label = np.argmax(both[on], axis=1) + 1
     return Network(points, tris, np.asarray(owner, dtype=np.int64), edges, label.astype(np.int64), node_face)
-
-
-def write_medit(net: Network, path) -> None:
-    """medit .mesh (MeshVersionFormatted 2, Dimension 3) with Vertices, Triangles, Edges (labels)."""
-    with open(path, "w") as fh:
-        fh.write("MeshVersionFormatted 2\nDimension 3\n")
-        fh.write(f"Vertices\n{net.n_nodes}\n")
-        np.savetxt(fh, np.column_stack([net.points, np.zeros(net.n_nodes)]), fmt="%.17g %.17g %.17g %d")
-        fh.write(f"Triangles\n{len(net.triangles)}\n")
-        np.savetxt(fh, np.column_stack([net.triangles + 1, net.tri_channel + 1]), fmt="%d")
-        fh.write(f"Edges\n{len(net.edges)}\n")
-        np.savetxt(fh, np.column_stack([net.edges + 1, net.edge_label]), fmt="%d")
-        fh.write("End\n")
-
-
-FACE_LABEL = {name: i + 1 for i, name in enumerate(FACE_NAMES)}

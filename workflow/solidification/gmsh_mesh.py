@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .channels import Network
+from adapters.network import Network
 
 
 def mean_facet_size(t, channel_facets) -> float:

@@ -15,8 +15,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import Voronoi
 
-FACE_NAMES = ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max")
-
 
 @dataclass
 class Tessellation:

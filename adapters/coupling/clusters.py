@@ -1,0 +1,72 @@
+"""Liquid clusters: the interface unknowns of both coupling schemes.
+
+A cluster is a connected set of wet channels (the flow participant's wet rule: h = w/2 > h_closed, not
+torn) linked by triple lines (channels sharing a network edge). The mechanics is given one pressure per
+cluster, the area-weighted mean x_j = sum_{c in j} A_c p_c / sum_{c in j} A_c [Pa] (A_c the facet area);
+torn and closed channels belong to none (label -1) and carry p_a.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse.csgraph import connected_components
+
+
+class Clusters:
+    """``adjacency`` (C x C) links channels sharing a triple line, ``area`` (C,) the facet areas [m2],
+    ``wet(width, torn)`` the wet rule, ``network`` the channel network, ``p_a`` [Pa]."""
+
+    def __init__(self, adjacency, area: np.ndarray, wet, network, p_a: float):
+        self.adjacency = adjacency
+        self.area = area
+        self.wet = wet
+        self.network = network
+        self.p_a = p_a
+        self.C = len(area)
+
+    def clusters(self, width, torn):
+        """Label of the liquid cluster of each channel (-1: torn or closed) and their count."""
+        idx = np.nonzero(self.wet(width, torn))[0]
+        lab = -np.ones(self.C, dtype=np.int64)
+        if len(idx) == 0:
+            return lab, 0
+        m, sub = connected_components(self.adjacency[idx][:, idx], directed=False)
+        lab[idx] = sub
+        return lab, m
+
+    def cluster_mean(self, pc, lab, m):
+        """Area-weighted mean of the channel pressures ``pc`` over each cluster [Pa]."""
+        sel = lab >= 0
+        num = np.bincount(lab[sel], weights=(self.area * pc)[sel], minlength=m)
+        den = np.bincount(lab[sel], weights=self.area[sel], minlength=m)
+        return num / den
+
+    def extend_labels(self, lab, width, torn):
+        """``lab`` (clusters at the start of the round) extended to the channels wet at ``width`` that are
+        connected to a labelled channel: each cluster of the wet set at ``width`` takes the label its
+        channels already carry (the most frequent, if it joins several); clusters with no labelled
+        channel (pockets that opened on their own) stay -1, their pressure is the flow's own."""
+        lab_end, m_end = self.clusters(width, torn)
+        out = lab.copy()
+        for e in range(m_end):
+            members = lab_end == e
+            known = lab[members & (lab >= 0)]
+            if len(known):
+                out[members & (lab < 0)] = np.bincount(known).argmax()
+        return out
+
+    def expand(self, x, lab):
+        """Cluster values ``x`` on their channels, p_a outside every cluster."""
+        out = np.full(len(lab), self.p_a, dtype=float)
+        sel = lab >= 0
+        out[sel] = x[lab[sel]]
+        return out
+
+    def shift_nodal(self, p_nodal, lab, shift):
+        """Add each cluster's pressure shift to the nodes of its triangles (held nodes unchanged)."""
+        net = self.network
+        tri_lab = lab[net.tri_channel]
+        out = p_nodal.copy()
+        sel = tri_lab >= 0
+        node_shift = np.zeros(net.n_nodes)
+        node_shift[net.triangles[sel].ravel()] = np.repeat(shift[tri_lab[sel]], 3)
+        return out + node_shift

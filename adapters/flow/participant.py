@@ -1,0 +1,127 @@
+"""The flow participant: the flow side of the coupling, built once from the network and the settings.
+
+It turns the channel full widths w_c [m], their rates wdot_c [m/s], the torn set and the increment dt
+[s] into the discrete problem of :mod:`adapters.flow.base` and its solution:
+    h_t = w_c / 2 on each triangle t of channel c, wet if h_t > h_closed and c is intact,
+    h_closed = flow.h_closed_fraction x the initial mean half-width,
+    s_t = wdot_c,  inv_dt = 1/dt (0 without effects.compressibility: the steady problem),
+    box faces: flow.bc_<face> with flow.value_<face>; nodes no wet triangle anchors held at p_a;
+the crack-front condition p <= p_a on the nodes shared by a torn and an intact wet triangle (the
+meniscus holds suction, up to the failure criterion, but no over-pressure: liquid pushed above p_a is
+expelled into the crack; an active set, held at p_a where violated and solved again, monotone), and
+the channel means p_c = (1/A_c) int_c p dA [Pa] (p_a on torn channels) that the failure rule tests.
+The partitioned loop solves with its flow solver, the monolithic scheme assembles the same problems
+(:meth:`FlowParticipant.assemble`, the scipy assembly), the permeability scene solves the steady one.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..network import FACES
+from .base import FlowProblem, is_wet, isolated_nodes, wet_mask
+
+
+def channel_mean_operator(network, n_channels: int) -> sp.csr_matrix:
+    """P (C x n_nodes): P @ p is the area-weighted mean of the P1 pressure over each channel."""
+    area = network.tri_area()
+    tri = network.triangles
+    rows = np.repeat(network.tri_channel, 3)
+    cols = tri.ravel()
+    vals = np.repeat(area / 3.0, 3)
+    P = sp.csr_matrix((vals, (rows, cols)), shape=(n_channels, network.n_nodes))
+    a_ch = np.bincount(network.tri_channel, weights=area, minlength=n_channels)
+    return sp.diags(1.0 / np.maximum(a_ch, 1e-300)) @ P
+
+
+class FlowParticipant:
+    """``flow`` and ``material`` are the case's [flow] and [material] settings; ``h_mean`` the initial mean
+    channel half-width [m]; ``solver`` the flow solver (None: the problems are only assembled)."""
+
+    def __init__(self, network, n_channels: int, flow, material, h_mean: float, box, compressible: bool = True,
+                 solver=None):
+        self.network = network
+        self.C = n_channels
+        self.solver = solver
+        self.box = np.asarray(box, float)
+        self.mu, self.K_l, self.p_a = material.mu_l, material.K_l, material.p_a
+        self.h_closed = flow.h_closed_fraction * h_mean
+        self.bc_type = tuple(getattr(flow, f"bc_{f}") for f in FACES)
+        self.bc_value = tuple(getattr(flow, f"value_{f}") for f in FACES)
+        self.compressible = compressible
+        self.P = channel_mean_operator(network, n_channels)
+        self._assembly = None
+
+    def wet(self, width: np.ndarray, torn: np.ndarray) -> np.ndarray:
+        """Per channel: carries liquid (h = w/2 above h_closed, not torn)."""
+        return is_wet(0.5 * width, self.h_closed, torn)
+
+    def problem(self, h, source, p_old, inv_dt: float, torn=None) -> FlowProblem:
+        """The discrete problem for per-triangle h [m] and source [m/s], nodes no wet triangle anchors held
+        at p_a."""
+        net = self.network
+        prob = FlowProblem(h=h, source=source, p_old=p_old, mu=self.mu, K_l=self.K_l, inv_dt=inv_dt,
+                           bc_type=self.bc_type, bc_value=self.bc_value, torn=torn, h_closed=self.h_closed)
+        prob.held = isolated_nodes(net, prob)
+        prob.held_value = np.full(net.n_nodes, self.p_a)
+        return prob
+
+    def increment_problem(self, width, wdot, torn, dt, p_old, wet=None) -> FlowProblem:
+        """The flow problem of an iterate: widths, their rates, the torn channels. ``wet`` (per triangle)
+        imposes the wet set: h is raised just above h_closed where wet, set to 0 where not."""
+        net = self.network
+        h = 0.5 * width[net.tri_channel]
+        if wet is not None:
+            h = np.where(wet, np.maximum(h, self.h_closed * (1 + 1e-9) + 1e-300), 0.0)
+        return self.problem(h, wdot[net.tri_channel], p_old, (1.0 / dt) if self.compressible else 0.0,
+                            torn[net.tri_channel])
+
+    def steady_problem(self, half_width) -> FlowProblem:
+        """Steady flow through the channels as they are (no sources, no compressibility, none torn)."""
+        h = half_width[self.network.tri_channel]
+        return self.problem(h, np.zeros(len(h)), np.zeros(self.network.n_nodes), 0.0)
+
+    def crack_front(self, prob: FlowProblem) -> np.ndarray:
+        """Nodes shared by a torn triangle and an intact wet one (the liquid meets the crack's air there)."""
+        net = self.network
+        front = np.zeros(net.n_nodes, dtype=bool)
+        if prob.torn.any():
+            in_torn = np.zeros(net.n_nodes, dtype=bool)
+            in_torn[net.triangles[prob.torn].ravel()] = True
+            in_wet = np.zeros(net.n_nodes, dtype=bool)
+            in_wet[net.triangles[wet_mask(prob)].ravel()] = True
+            front = in_torn & in_wet
+        return front
+
+    def solve_with_crack_front(self, prob: FlowProblem, passes: int = 20) -> np.ndarray:
+        """Nodal pressure with p <= p_a on the crack front (active set: front nodes found above p_a are held
+        at p_a and the problem solved again)."""
+        front = self.crack_front(prob)
+        base = prob.held.copy()
+        extra = np.zeros(self.network.n_nodes, dtype=bool)
+        for _ in range(passes):
+            prob.held = base | extra
+            p = self.solver.solve(prob)
+            over = front & ~extra & (p > self.p_a)
+            if not over.any():
+                return p
+            extra |= over
+        return p
+
+    def channel_means(self, p: np.ndarray, torn: np.ndarray) -> np.ndarray:
+        """Area-weighted mean of the nodal pressure over each channel, p_a on torn channels [Pa]."""
+        pc = self.P @ p
+        pc[torn] = self.p_a
+        return pc
+
+    def solve(self, width, wdot, torn, dt, p_old):
+        """Channel-mean and nodal pressures [Pa] of the increment problem with the crack-front condition."""
+        p = self.solve_with_crack_front(self.increment_problem(width, wdot, torn, dt, p_old))
+        return self.channel_means(p, torn), p
+
+    def assemble(self, prob: FlowProblem):
+        """The assembled system of ``prob`` (A, b, held, value: the scipy assembly, no solve)."""
+        if self._assembly is None:
+            from .scipy_solver import ScipyFlow
+            self._assembly = ScipyFlow(self.network, self.box)
+        return self._assembly.assemble(prob)
