@@ -5,9 +5,10 @@ or ``modules.loop()``; a solver process starts on the first call that needs it a
 (``effects.flow`` / ``effects.deformation``) is on, otherwise the call raises. So a permeability scene
 (flow only) never starts YADE and a dry test never starts FreeFEM. ``started`` lists the solvers
 actually started (every summary records it), ``assembled`` every component in the order it was made:
-``flow:<solver>``, ``mechanics:<solver>``, ``flow participant``, ``compressibility`` (the (2h/K_l) dp/dt
-term of the participant), ``viscoplasticity`` (the Ludwik relaxation of the mechanics), ``failure rule``
-and the loop (``partitioned loop`` / ``monolithic loop``).
+``mechanics:<solver>``, ``viscoplasticity`` (the Ludwik relaxation of the mechanics), ``flow:<solver>``,
+``flow participant``, ``failure rule``, ``compressibility`` (the (2h/K_l) dp/dt term of the participant's
+increment problems; a permeability scene solves the steady problem) and the loop (``partitioned loop`` /
+``monolithic loop``).
 With ``coupling.scheme = "monolithic"`` the mechanics is the in-process reference model whatever
 ``mechanics.solver`` says, and a coupled scene solves the flow inside its Newton system: no flow
 solver is started for it (its participant only assembles).
@@ -55,8 +56,6 @@ class Modules:
                                          float(ms.channels.half_width.mean()), s.geometry.box,
                                          compressible=s.effects.compressibility, solver=solver)
             self.assembled.append("flow participant")
-            if s.effects.compressibility:
-                self.assembled.append("compressibility")
         return self._flow
 
     def mechanics(self):
@@ -93,6 +92,8 @@ class Modules:
         mech = self.mechanics()
         flow = self.flow() if s.effects.flow else None
         failure = self.failure()
+        if flow is not None and s.effects.compressibility:
+            self.assembled.append("compressibility")         # the participant's increment problems have it
         if self.monolithic and flow is not None:
             from adapters.coupling.monolithic import MonolithicLoop
             self.assembled.append("monolithic loop")

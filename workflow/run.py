@@ -9,19 +9,18 @@ from __future__ import annotations
 
 import os
 import shutil
-import sys
 import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from .config import Case, CaseError, case_hash, split_overrides
+from .config import Case, CaseError, case_hash
 from .modules import Modules
 from .guards import check_microstructure
-from .output import (RunLog, plot_network, result_dir, write_geometry_h5, write_grains_vtu, write_json,
+from .output import (RunLog, plot_network, write_geometry_h5, write_grains_vtu, write_json,
                      write_network_xdmf)
-from .rundir import Interrupted, RunBusy, RunDir, interrupts_raise, signals_deferred
+from .rundir import Interrupted, RunDir, interrupts_raise, signals_deferred
 from .scenes import REQUIRED_EFFECTS, scene_runner
 
 
@@ -137,73 +136,3 @@ def _run(case: Case, rd: RunDir, resume: bool) -> dict:
             log.say(f"end case {case.name}: {summary['status']} in {summary['wall_s']:.2f} s -> {rd.final}")
             rd.finish()
     return summary
-
-
-def main(argv: list[str] | None = None) -> int:
-    import argparse
-    from .config import load_case
-    ap = argparse.ArgumentParser(prog="python -m workflow", description="Run a hot-tearing case.")
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    r = sub.add_parser("run", help="run cases/<CASE>.toml")
-    r.add_argument("case")
-    r.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="KEY=VALUE",
-                   help="override case values, e.g. geometry.n_grains=100")
-    r.add_argument("--resume", action="store_true",
-                   help="continue the unfinished or interrupted run of the case from its last checkpoint")
-    c = sub.add_parser("check", help="validate a case file without running it")
-    c.add_argument("case")
-    c.add_argument("--set", dest="overrides", nargs="*", default=[])
-    sub.add_parser("fig4", help="draw Fig. 4 (cases/fig4.toml): K Ss^2 against gs with Carman-Kozeny").add_argument(
-        "--set", dest="overrides", nargs="*", default=[])
-    sub.add_parser("fig8", help="draw Fig. 8 (cases/fig8.toml): sigma_max against gs").add_argument(
-        "--set", dest="overrides", nargs="*", default=[])
-    sw = sub.add_parser("sweep", help="run cases/<CASE>.toml over a product of values on Dask -> results/<CASE>/sweep/")
-    sw.add_argument("case")
-    sw.add_argument("--over", nargs="*", default=[], metavar="KEY=V1,V2", help="swept keys (with the case's [sweep] over)")
-    sw.add_argument("--set", dest="overrides", nargs="*", default=[])
-    cmp_ = sub.add_parser("compare", help="run a coupled case partitioned and monolithic -> results/<CASE>/compare/")
-    cmp_.add_argument("case")
-    cmp_.add_argument("--set", dest="overrides", nargs="*", default=[])
-    args = ap.parse_args(argv)
-    if args.cmd == "sweep":
-        from .sweep import main as sweep
-        return sweep(args.case, " ".join(args.over), args.overrides)
-    if args.cmd == "compare":
-        from .compare import main as compare
-        return compare(args.case, split_overrides(args.overrides))
-    try:
-        if args.cmd == "fig4":
-            from .fig4 import main as fig4
-            return fig4(args.overrides)
-        if args.cmd == "fig8":
-            from .fig8 import main as fig8
-            return fig8(args.overrides)
-        overrides = split_overrides(args.overrides)
-        case = load_case(args.case, overrides)
-        check_scene_effects(case)
-        if args.cmd == "check":
-            print(f"{case.name}: ok")
-            return 0
-    except CaseError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    try:
-        summary = run_case(case, resume=getattr(args, "resume", False))
-    except (RunBusy, CaseError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except Interrupted as exc:
-        print(f"interrupted: case {case.name} {exc}; the history so far and the last checkpoint are in "
-              f"{Path(case['output']['directory']) / case.name}/ (continue: make case CASE={case.name} RESUME=1)",
-              file=sys.stderr)
-        return 128 + exc.signum
-    except Exception as exc:  # the log and summary.json already say what happened
-        lines = str(exc).splitlines() or [""]
-        more = f" (more in {Path(case['output']['directory']) / case.name}/run.log)" if len(lines) > 1 else ""
-        print(f"error: case {case.name} failed: {type(exc).__name__}: {lines[0]}{more}", file=sys.stderr)
-        return 1
-    keys = [k for k in summary if isinstance(summary[k], (int, float, str)) and not isinstance(summary[k], bool)]
-    for k in keys:
-        v = summary[k]
-        print(f"  {k:28s} {v:.6g}" if isinstance(v, float) else f"  {k:28s} {v}")
-    return 0

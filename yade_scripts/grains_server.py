@@ -93,14 +93,16 @@ class Scene:
             self.clump.append(cid)
             self.mem_n.append(a.id)
             self.mem_s.append(b.id)
+        # one step: reset forces, the contact laws of the members, damped integration (the labels name the
+        # engines in YADE's namespace, as its example scripts do)
         O.engines = [
-            W.ForceResetter(),
+            W.ForceResetter(label="forceResetter"),
             W.InteractionLoop(
                 [W.Ig2_Sphere_Sphere_ScGeom6D(avoidGranularRatcheting=False)],
                 [W.Ip2_JCFpmMat_JCFpmMat_JCFpmPhys(), W.Ip2_CohFrictMat_CohFrictMat_CohFrictPhys()],
                 [W.Law2_ScGeom_JCFpmPhys_JointedCohesiveFrictionalPM(neverErase=True),
-                 W.Law2_ScGeom6D_CohFrictPhys_CohesionMoment(neverErase=True)]),
-            W.NewtonIntegrator(damping=float(damping), gravity=(0, 0, 0)),
+                 W.Law2_ScGeom6D_CohFrictPhys_CohesionMoment(neverErase=True)], label="interactionLoop"),
+            W.NewtonIntegrator(damping=float(damping), gravity=(0, 0, 0), label="newton"),
         ]
         self.In, self.Is = [], []
         for c in range(C):

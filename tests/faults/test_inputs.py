@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from workflow.run import main
+from workflow.cli import main
 
 E = "error: "
 

@@ -7,7 +7,7 @@ from adapters.flow.base import stiffness
 from workflow.config import build_case
 from workflow.solidification import solidify
 
-from .networks import merge, network, plate, strip
+from ..networks import merge, network, plate, strip
 
 MU, KL = 1.3e-3, 4.5e10
 SOLVERS = [pytest.param("scipy", id="scipy"), pytest.param("freefem", id="freefem", marks=pytest.mark.freefem)]

@@ -6,7 +6,7 @@ import pytest
 
 from adapters.failure import apply_failure, cavitation_pressure_max, channel_graph, connected_to_air
 
-from .networks import merge, network, plate
+from ..networks import merge, network, plate
 
 L = 1e-4
 

@@ -9,7 +9,7 @@ from adapters.mechanics.base import MechState
 from workflow.config import load_case
 from workflow.solidification import solidify
 
-from .loops import partitioned
+from ..loops import partitioned
 
 
 class MockMechanics:

@@ -9,8 +9,8 @@ from workflow.config import build_case, load_case
 from workflow.run import run_case
 from workflow.solidification import solidify
 
-from .loops import reference
-from .test_mechanics import E, MAT, assert_creeps_at_ludwik_rate, two_grains
+from ..loops import reference
+from ..scenes import E, MAT, assert_creeps_at_ludwik_rate, two_grains
 
 TINY = ["geometry.n_grains=20", "geometry.box=[2.7e-4,2.7e-4,2.7e-4]", "geometry.seed=3"]
 

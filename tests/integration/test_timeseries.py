@@ -19,9 +19,9 @@ import pytest
 from workflow.config import load_case
 from workflow.run import run_case
 
-from .test_mechanics import MAT, two_grains
+from ..scenes import MAT, two_grains
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 # in-process solvers (reference mechanics, scipy flow): a 40-grain coupled test to fracture in ~3 s
 TINY = ["geometry.n_grains=40", "geometry.box=[3.42e-4,3.42e-4,3.42e-4]", "geometry.seed=4",
         "mechanics.strain_increment=1e-3", "mechanics.max_strain=0.04", "mechanics.solver=reference",

@@ -10,7 +10,7 @@ from adapters.flow.base import channel_fluxes, face_areas, gradients, inflow_vec
 from workflow.config import build_case
 from workflow.solidification import solidify
 
-from .networks import merge, network, plate, strip
+from ..networks import merge, network, plate, strip
 
 MU, KL = 1.3e-3, 4.5e10
 

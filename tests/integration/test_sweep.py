@@ -135,7 +135,7 @@ def test_cluster_keys_are_checked_before_anything_starts():
 
 
 def test_the_command_line_reports_a_bad_swept_key_in_one_line(tmp_results, capsys):
-    from workflow.run import main
+    from workflow.cli import main
     assert main(["sweep", "smoke", "--over", "geometry.seed=1,2", "geometry.n_grains=40,-1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["error: geometry.n_grains = -1: out of range, allowed integer >= 2 and <= 200000"]

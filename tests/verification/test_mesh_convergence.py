@@ -16,7 +16,7 @@ from workflow.solidification import solidify
 from workflow.solidification.channels import build_network
 from workflow.solidification.gmsh_mesh import build_refined_network
 
-from .squeeze import (Polygon, boundary_nodes, errors, hexagon_manufactured, observed_orders, source_per_triangle,
+from ..squeeze import (Polygon, boundary_nodes, errors, hexagon_manufactured, observed_orders, source_per_triangle,
                       triangle_uniform)
 
 MU, KL = 1.3e-3, 4.5e10

@@ -1,0 +1,51 @@
+"""What a scene assembles from [effects] (workflow/modules.py): each component only when its effect is on."""
+import pytest
+
+from adapters.coupling.loop import IncrementLoop
+from adapters.coupling.monolithic import MonolithicLoop
+from workflow.config import load_case
+from workflow.modules import ModuleNotEnabled, Modules
+from workflow.solidification import solidify
+
+SMALL = ["geometry.n_grains=20", "geometry.box=[2.7e-4,2.7e-4,2.7e-4]", "mechanics.solver=reference", "flow.solver=scipy"]
+
+
+def assembled(name, overrides=(), imposed=None):
+    case = load_case(name, [*SMALL, *overrides])
+    modules = Modules(case, solidify(case))
+    try:
+        loop = modules.loop(imposed)
+    finally:
+        modules.close()
+    return loop, modules
+
+
+def test_a_coupled_tensile_test_assembles_every_component():
+    loop, m = assembled("gs094")
+    assert isinstance(loop, IncrementLoop) and loop.flow.solver is not None and loop.failure is not None
+    assert m.assembled == ["mechanics:reference", "viscoplasticity", "flow:scipy", "flow participant", "failure rule",
+                           "compressibility", "partitioned loop"]
+    assert m.started == ["mechanics:reference", "flow:scipy"]
+
+
+def test_effects_switched_off_are_not_assembled():
+    loop, m = assembled("gs094", ["effects.failure=false", "effects.compressibility=false",
+                                  "effects.viscoplasticity=false"])
+    assert loop.failure is None and not loop.flow.compressible and not loop.mech.viscoplastic
+    assert m.assembled == ["mechanics:reference", "flow:scipy", "flow participant", "partitioned loop"]
+
+
+def test_the_monolithic_scheme_assembles_the_participant_without_a_flow_solver():
+    loop, m = assembled("gs094", ["coupling.scheme=monolithic"])
+    assert isinstance(loop, MonolithicLoop) and loop.flow.solver is None
+    assert m.assembled == ["mechanics:reference", "viscoplasticity", "flow participant", "failure rule",
+                           "compressibility", "monolithic loop"]
+    assert m.started == ["mechanics:reference"]
+
+
+def test_a_suction_scene_has_no_flow_and_no_failure():
+    loop, m = assembled("suction", imposed=-1e6)
+    assert loop.flow is None and loop.failure is None and loop.p_channel.max() == -1e6
+    assert m.assembled == ["mechanics:reference", "viscoplasticity", "partitioned loop"]
+    with pytest.raises(ModuleNotEnabled, match="effects.flow = false"):
+        m.flow()
