@@ -5,9 +5,12 @@ Residual r_k = H(x_k) - x_k. Schemes (as preCICE names them):
 - aitken:    w_k = -w_{k-1} r_{k-1}.(r_k - r_{k-1}) / |r_k - r_{k-1}|^2 (Irons-Tuck); each increment starts
              from min(w, |last w_k|)
 - iqn-ils:   columns V_i = r_k - r_i, W_i = H(x_k) - H(x_i) of this increment's iterates;
-             alpha = argmin |V alpha + r_k| (QR), x_{k+1} = H(x_k) + W alpha; first step constant.
-             Columns from previous increments are reused (``reuse`` increments), the oldest dropped
-             first; columns that make V ill-conditioned are filtered (QR diagonal < eps |R_11|).
+             alpha = argmin |V alpha + r_k| (least squares, numpy's lstsq), x_{k+1} = H(x_k) + W alpha;
+             first step constant. Columns from previous increments with as many clusters are reused
+             (``reuse`` increments), the oldest dropped first; columns that make V ill-conditioned are
+             filtered (Gram-Schmidt in order, newest first: a column whose part orthogonal to the kept
+             ones is below eps of its norm is dropped). ``forget()`` (called by the loop when tears
+             change the clusters) drops every column.
 Convergence (preCICE-style): relative |r| / |H(x)| < rel_tol, or absolute RMS(r) < abs_tol.
 """
 from __future__ import annotations

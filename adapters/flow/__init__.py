@@ -1,4 +1,6 @@
-"""Flow module (FFM) adapters: ``make_flow_solver(case, network)`` picks the solver named in the case."""
+"""Flow module (FFM) adapters: ``make_flow_solver(name, network, box, linear_solver, rtol)`` starts the solver
+``flow.solver`` names (FreeFEM, or scipy in process) on the channel network in the box [m];
+adapters/flow/participant.py is the flow side of the coupling built on it."""
 from __future__ import annotations
 
 from .base import FlowProblem, FlowSolver, channel_fluxes, face_flows, isolated_nodes  # noqa: F401 (the package's public names)
