@@ -1,51 +1,26 @@
-"""A stand-in for yade_scripts/grains_server.py that speaks its protocol (adapters/wire.py over the two
-named pipes) without YADE: the partner process of tests/unit/test_yade_adapter.py.
+"""A stand-in for yade_scripts/grains_server.py that speaks its protocol (the server's own pipes and framing,
+adapters/wire.py) without YADE: the partner process of tests/unit/test_yade_adapter.py.
 
 Answers: setup -> [N, C, dt_step, mean mass]; advance -> the ten arrays of the real server, with the
 width w = 2 h0 + 1e-12 p_rel [m], the clock advanced by n_steps x step and misc = (kinetic max, elastic,
 time, kinetic end, settle steps); save/restore keep the clock; quit ends. A pressure above 1e9 Pa is
-answered with an error, a pressure of exactly -1 Pa with a non-finite width. Every request's control
-array is appended to the file named by $MOCK_YADE_LOG (one line of numbers per advance).
+answered with an error, a pressure of exactly -1 Pa with a non-finite width. Every advance's control
+array is appended to the file named by $MOCK_YADE_LOG (one line of numbers).
 """
-import argparse
 import os
 import sys
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "yade_scripts"))
 
 import numpy as np  # noqa: E402
-
-from adapters import wire  # noqa: E402
+from grains_server import encoded, open_pipes, requests, sender  # noqa: E402
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--in", dest="inp", required=True)
-    ap.add_argument("--out", dest="out", required=True)
-    args = ap.parse_args()
-    fin = os.open(args.inp, os.O_RDONLY)
-    fout = os.open(args.out, os.O_WRONLY)
-
-    def read_exact(n):
-        out = b""
-        while len(out) < n:
-            chunk = os.read(fin, n - len(out))
-            if not chunk:
-                raise EOFError
-            out += chunk
-        return out
-
-    def send(word, arrays=()):
-        data = memoryview(wire.pack(word, arrays))
-        while data:
-            data = data[os.write(fout, data):]
-
+    fin, fout = open_pipes()
+    send = sender(fout)
     state = {"time": 0.0}
-    while True:
-        try:
-            word, arrs = wire.read_message(read_exact)
-        except EOFError:
-            break
+    for word, arrs in requests(fin):
         if word == "setup":
             pos, h0, params = arrs[0], arrs[6], arrs[10]
             state.update(pos=pos, h0=h0)
@@ -55,7 +30,7 @@ def main():
             with open(os.environ["MOCK_YADE_LOG"], "a") as fh:
                 fh.write(" ".join(repr(float(v)) for v in ctrl) + "\n")
             if np.any(p > 1e9):
-                send("error", [np.frombuffer(b"mock: pressure above 1 GPa", dtype=np.uint8).astype(np.int64)])
+                send("error", [encoded("mock: pressure above 1 GPa")])
                 continue
             state["time"] += ctrl[0] * ctrl[3]
             N, C = len(state["pos"]), len(state["h0"])
@@ -73,7 +48,7 @@ def main():
             send("ok")
             break
         else:
-            send("error", [np.frombuffer(f"unknown command {word}".encode(), dtype=np.uint8).astype(np.int64)])
+            send("error", [encoded(f"unknown command {word}")])
     os.close(fout)
     os.close(fin)
 

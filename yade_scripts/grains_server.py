@@ -391,27 +391,43 @@ def _text(a):
     return bytes(a.astype(np.uint8)).decode()
 
 
-def main():
+def encoded(text: str):
+    """A text as the int64 array an error answer carries."""
+    return np.frombuffer(text.encode(), dtype=np.uint8).astype(np.int64)
+
+
+def open_pipes():
+    """The request and answer pipes named by ``--in`` and ``--out`` (the adapter opens its ends first)."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--in", dest="inp", required=True)
     ap.add_argument("--out", dest="out", required=True)
     args = ap.parse_args()
-    fin = os.open(args.inp, os.O_RDONLY)
-    fout = os.open(args.out, os.O_WRONLY)
-    scene = Scene()
+    return os.open(args.inp, os.O_RDONLY), os.open(args.out, os.O_WRONLY)
 
+
+def sender(fout):
+    """send(word, arrays): one framed answer written whole to ``fout``."""
     def send(word, arrays=()):
-        data = wire.pack(word, arrays)
-        view = memoryview(data)
+        view = memoryview(wire.pack(word, arrays))
         while view:
-            n = os.write(fout, view)
-            view = view[n:]
+            view = view[os.write(fout, view):]
+    return send
 
+
+def requests(fin):
+    """The framed requests read from ``fin`` until the adapter closes its end."""
     while True:
         try:
-            word, arrs = wire.read_message(lambda n: read_exact(fin, n))
+            yield wire.read_message(lambda n: read_exact(fin, n))
         except EOFError:
-            break
+            return
+
+
+def main():
+    fin, fout = open_pipes()
+    scene = Scene()
+    send = sender(fout)
+    for word, arrs in requests(fin):
         try:
             if word == "quit":
                 send("ok")
@@ -433,11 +449,10 @@ def main():
                 scene.restore()
                 send("ok")
             else:
-                send("error", [np.frombuffer(f"unknown command {word}".encode(), dtype=np.uint8).astype(np.int64)])
+                send("error", [encoded(f"unknown command {word}")])
         except Exception as exc:  # report, then stop: the adapter raises with this text
             import traceback
-            msg = (f"{type(exc).__name__}: {exc}\n" + traceback.format_exc()).encode()
-            send("error", [np.frombuffer(msg, dtype=np.uint8).astype(np.int64)])
+            send("error", [encoded(f"{type(exc).__name__}: {exc}\n" + traceback.format_exc())])
             break
     os.close(fout)
     os.close(fin)

@@ -187,18 +187,10 @@ class IncrementLoop:
 
     def __init__(self, coupling, material, ms, mech, flow=None, failure=None, ke_ratio_max: float = 1e-2,
                  imposed_pressure=None):
-        self.ms = ms
-        self.mech = mech
-        self.flow = flow
-        self.failure = failure
+        self.ms, self.mech, self.flow, self.failure, self.cp = ms, mech, flow, failure, coupling
         self.p_a = material.p_a
         self.gamma = material.gamma_cos_theta
-        self.cp = coupling
-        C = len(ms.channels.half_width)
-        self.C = C
-        self.torn = np.zeros(C, dtype=bool)
-        self.width = 2 * ms.channels.half_width.copy()
-        self.p_channel = np.full(C, self.p_a if imposed_pressure is None else imposed_pressure, dtype=float)
+        initial_interface(self, ms, self.p_a if imposed_pressure is None else imposed_pressure)
         self.p_nodal = None
         self.acc = make_accelerator(coupling.acceleration, coupling.relaxation)
         if flow is not None:
@@ -366,6 +358,15 @@ class IncrementLoop:
     def restore_state(self, d: dict) -> None:
         restore_interface(self, d)
         self.acc.restore_state(d["acc"])
+
+
+def initial_interface(loop, ms, p_channel: float) -> None:
+    """A loop's state before the first increment: C channels, none torn, the solidified full widths,
+    ``p_channel`` [Pa] on every channel."""
+    loop.C = len(ms.channels.half_width)
+    loop.torn = np.zeros(loop.C, dtype=bool)
+    loop.width = 2 * ms.channels.half_width.copy()
+    loop.p_channel = np.full(loop.C, p_channel, dtype=float)
 
 
 def interface_state(loop) -> dict:

@@ -39,8 +39,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..flow.base import is_wet, stiffness_pattern
-from .loop import (CouplingDiverged, IncrementResult, interface_state, liquid_clusters, restore_interface,
-                   step_with_halvings)
+from .loop import (CouplingDiverged, IncrementResult, initial_interface, interface_state, liquid_clusters,
+                   restore_interface, step_with_halvings)
 
 
 def cluster_parts(P: sp.csr_matrix, lab: np.ndarray, m: int, area: np.ndarray):
@@ -72,20 +72,12 @@ class MonolithicLoop:
     ``IncrementResult.residuals`` holds the backward error reached in each tear round."""
 
     def __init__(self, coupling, material, ms, mech, flow, failure=None):
-        self.ms = ms
-        self.mech = mech
-        self.flow = flow
-        self.failure = failure
-        self.cp = coupling
+        self.ms, self.mech, self.flow, self.failure, self.cp = ms, mech, flow, failure, coupling
         self.p_a = material.p_a
         self.K_l = material.K_l
         self.p_limit = material.K_l      # the bound on a pressure of the Newton iterates [Pa]
         self.mu = material.mu_l
-        C = len(ms.channels.half_width)
-        self.C = C
-        self.torn = np.zeros(C, dtype=bool)
-        self.width = 2 * ms.channels.half_width.copy()
-        self.p_channel = np.full(C, self.p_a, dtype=float)
+        initial_interface(self, ms, self.p_a)
         self.p_nodal = np.full(ms.network.n_nodes, self.p_a)
         self.cl = liquid_clusters(ms, flow, failure, self.p_a)
         self.h_closed = flow.h_closed

@@ -11,6 +11,7 @@ from adapters.process import SolverDied
 from workflow.config import load_case
 from workflow.run import run_case
 
+from ..faults.helpers import listening_sockets
 from ..loops import mechanics
 from ..scenes import E, KS, MAT, M, assert_creeps_at_ludwik_rate, two_grains
 
@@ -19,27 +20,6 @@ pytestmark = pytest.mark.yade
 def yade(scene, viscoplastic=False, dt_step=1e-4, damping=0.7):
     from adapters.mechanics.yade import YadeMechanics
     return YadeMechanics(scene, MAT, 1e-7, viscoplastic, dt_step=dt_step, damping=damping, mass_factor=4.0)
-
-
-def listening_sockets(pid):
-    """TCP/UDP sockets in LISTEN state (or bound UDP) owned by process pid, from /proc."""
-    inodes = set()
-    for fd in os.listdir(f"/proc/{pid}/fd"):
-        try:
-            link = os.readlink(f"/proc/{pid}/fd/{fd}")
-        except OSError:
-            continue
-        if link.startswith("socket:["):
-            inodes.add(link[8:-1])
-    found = []
-    for table in ("tcp", "tcp6", "udp", "udp6"):
-        with open(f"/proc/net/{table}") as fh:
-            for line in fh.readlines()[1:]:
-                cols = line.split()
-                state, inode = cols[3], cols[9]
-                if inode in inodes and (state == "0A" or table.startswith("udp")):
-                    found.append((table, cols[1]))
-    return found
 
 
 def test_suction_gives_stress_minus_p(tmp_results):
@@ -57,7 +37,7 @@ def test_pressed_grains_do_not_interpenetrate_and_yade_opens_no_port():
     sc = two_grains()
     p = -1e6
     with yade(sc) as mech:
-        assert listening_sockets(mech.proc.proc.pid) == []
+        assert listening_sockets([mech.proc.proc.pid]) == []
         for _ in range(3):
             st = mech.advance(np.array([p]), np.array([False]), 0.05)
         overlap = st.overlap[0]
