@@ -31,7 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .base import MechanicsSolver, MechScene, MechState
+from .base import MechanicsSolver, MechScene, MechState, NoEquilibrium
 from .ludwik import relaxed_overlap
 
 
@@ -56,8 +56,10 @@ def rotation_matrix(theta: np.ndarray) -> np.ndarray:
 class ReferenceMechanics(MechanicsSolver):
     name = "reference"
 
-    def __init__(self, scene: MechScene, material: dict, h_min: float, regularisation: float = 1e-6,
-                 viscoplastic: bool = True, max_newton: int = 200):
+    def __init__(self, scene: MechScene, material, h_min: float, viscoplastic: bool = True, *,
+                 regularisation: float = 1e-6, max_newton: int = 200):
+        """``material``: the case's [material] settings; ``h_min`` the lower bound of h in the shear stiffness
+        [m]; ``regularisation`` eps of the drag term."""
         s = scene
         self.scene = s
         N, C = len(s.pos), len(s.pairs)
@@ -66,9 +68,9 @@ class ReferenceMechanics(MechanicsSolver):
         dx = s.pos[b] - s.pos[a]
         self.d = np.linalg.norm(dx, axis=1)
         self.e = dx / self.d[:, None]
-        self.kn = material["E"] * s.area / self.d
-        self.ks = material["E_c"] * s.area / (2 * np.maximum(s.h0, h_min))
-        self.k_lud, self.m_lud = material["k_s"], material["m"]
+        self.kn = material.E * s.area / self.d
+        self.ks = material.E_c * s.area / (2 * np.maximum(s.h0, h_min))
+        self.k_lud, self.m_lud = material.k_s, material.m
         self.viscoplastic = viscoplastic
         self.eps = regularisation
         self.max_newton = max_newton
@@ -118,16 +120,29 @@ class ReferenceMechanics(MechanicsSolver):
         self.saved = None
         self.last_regularisation = 0.0
 
-    # ---- pieces shared with the monolithic scheme ----------------------------------------------------
+    # ---- the operators the monolithic scheme is composed of (adapters/coupling/monolithic.py) ---------
+    # gap, raw_width, width, pressure_load, stiffness, internal_force, regularisation_force, prescribed,
+    # accept; the matrices Bn, Bw, Bs; fixed (the supported degrees of freedom); eps; mean_distance
     def prescribed(self, t: float) -> np.ndarray:
+        """Values of every degree of freedom that the supports impose at time t (v_fixed t) [m, rad]."""
         return self.v_fixed * t
+
+    @property
+    def mean_distance(self) -> float:
+        """Mean nuclei distance across the channels [m] (the lever arm that makes a torque a force)."""
+        return float(self.d.mean())
 
     def gap(self, q: np.ndarray) -> np.ndarray:
         """g_c + 2 h0 + s_c: negative = the channel has closed and the contact is compressed [m]."""
         return self.Bn @ q + 2 * self.scene.h0 + self.shift
 
+    def raw_width(self, q: np.ndarray) -> np.ndarray:
+        """2 h0 + B_w q: the opening before contact (negative where the walls would interpenetrate) [m]."""
+        return 2 * self.scene.h0 + self.Bw @ q
+
     def width(self, q: np.ndarray) -> np.ndarray:
-        return np.maximum(2 * self.scene.h0 + self.Bw @ q, 0.0)
+        """Full channel width w = max(0, 2 h0 + B_w q) [m]."""
+        return np.maximum(self.raw_width(q), 0.0)
 
     def pressure_load(self, q_start: np.ndarray) -> sp.csr_matrix:
         """L (6N x C): generalised force of a unit relative pressure on each channel (moments about the
@@ -199,7 +214,7 @@ class ReferenceMechanics(MechanicsSolver):
             if alpha == 1.0 and np.array_equal(self.gap(q) < 0, active):
                 # a full step that keeps its active set: Pi is quadratic there, the step was exact
                 return q
-        raise FloatingPointError(f"reference mechanics: no equilibrium in {self.max_newton} Newton steps")
+        raise NoEquilibrium(f"reference mechanics: no equilibrium in {self.max_newton} Newton steps")
 
     def accept(self, q, q_start, t_end, torn, p_rel, relax_dt) -> MechState:
         """Take q as the state at t_end, creep the contacts over relax_dt and describe the state."""
@@ -245,3 +260,25 @@ class ReferenceMechanics(MechanicsSolver):
 
     def close(self):
         pass
+
+
+def mechanism_ratio(ref: ReferenceMechanics, torn: np.ndarray, p_rel: np.ndarray, t_end: float) -> float:
+    """Whether the lumped grains hold a static equilibrium with the channels ``torn`` carrying the relative
+    pressures ``p_rel`` [Pa] at time t_end [s] (supports at v t_end): the elastic equilibrium from the
+    unloaded configuration (no creep), measured by the largest force of the mechanism regularisation over
+    the largest contact or load force [-]; inf where Newton finds none.
+
+    The regularisation eps Kdiag (q - q_start) only takes up what nothing else holds: of order eps where
+    the grains form a structure, of order 1 where some are a mechanism (free to move under the load), so
+    that without it there is no static equilibrium. ``ref`` is a fresh reference mechanics (its state is
+    left at that equilibrium)."""
+    q0 = np.zeros_like(ref.q)
+    f_ext = ref.pressure_load(q0) @ np.asarray(p_rel, float)
+    torn = np.asarray(torn, bool)
+    try:
+        q = ref.equilibrium(f_ext, q0, t_end, torn)
+    except NoEquilibrium:
+        return float("inf")
+    ref.observe(q, q0, torn, np.asarray(p_rel, float))
+    return float(ref.last_regularisation)
+

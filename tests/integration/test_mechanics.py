@@ -8,48 +8,18 @@ import pytest
 
 from adapters.mechanics.base import MechScene
 from adapters.process import SolverDied
-from workflow.config import build_case, load_case
+from workflow.config import load_case
 from workflow.run import run_case
+
+from ..faults.helpers import listening_sockets
+from ..loops import mechanics
+from ..scenes import E, KS, MAT, M, assert_creeps_at_ludwik_rate, two_grains
 
 pytestmark = pytest.mark.yade
 
-MAT = build_case({})["material"]
-E, KS, M = MAT["E"], MAT["k_s"], MAT["m"]
-
-
-def two_grains(h0=1e-6, d=1e-4, A=1e-8):
-    blocked = np.array([[True, True, True], [False, True, True]])
-    return MechScene(pos=np.array([[0.0, 0, 0], [d, 0, 0]]), vol=np.array([d ** 3, d ** 3]), pairs=np.array([[0, 1]]),
-                     area=np.array([A]), normal=np.array([[1.0, 0, 0]]), centroid=np.array([[d / 2, 0, 0]]),
-                     h0=np.array([h0]), blocked=blocked, blocked_rot=np.ones((2, 3), bool), vimp=np.zeros((2, 3)),
-                     on_face=np.array([[True, False, False, False, False, False], [False] * 6]),
-                     box=np.array([2 * d, d, d]), pulled_face=-1)
-
-
 def yade(scene, viscoplastic=False, dt_step=1e-4, damping=0.7):
     from adapters.mechanics.yade import YadeMechanics
-    return YadeMechanics(scene, MAT, {"viscoplasticity": viscoplastic}, dt_step, damping, 4.0, 1e-7)
-
-
-def listening_sockets(pid):
-    """TCP/UDP sockets in LISTEN state (or bound UDP) owned by process pid, from /proc."""
-    inodes = set()
-    for fd in os.listdir(f"/proc/{pid}/fd"):
-        try:
-            link = os.readlink(f"/proc/{pid}/fd/{fd}")
-        except OSError:
-            continue
-        if link.startswith("socket:["):
-            inodes.add(link[8:-1])
-    found = []
-    for table in ("tcp", "tcp6", "udp", "udp6"):
-        with open(f"/proc/net/{table}") as fh:
-            for line in fh.readlines()[1:]:
-                cols = line.split()
-                state, inode = cols[3], cols[9]
-                if inode in inodes and (state == "0A" or table.startswith("udp")):
-                    found.append((table, cols[1]))
-    return found
+    return YadeMechanics(scene, MAT, 1e-7, viscoplastic, dt_step=dt_step, damping=damping, mass_factor=4.0)
 
 
 def test_suction_gives_stress_minus_p(tmp_results):
@@ -67,7 +37,7 @@ def test_pressed_grains_do_not_interpenetrate_and_yade_opens_no_port():
     sc = two_grains()
     p = -1e6
     with yade(sc) as mech:
-        assert listening_sockets(mech.proc.proc.pid) == []
+        assert listening_sockets([mech.proc.proc.pid]) == []
         for _ in range(3):
             st = mech.advance(np.array([p]), np.array([False]), 0.05)
         overlap = st.overlap[0]
@@ -75,15 +45,6 @@ def test_pressed_grains_do_not_interpenetrate_and_yade_opens_no_port():
         assert overlap <= 0.05 * 2e-6
         assert st.width[0] == 0.0
         assert st.normal_force[0] == pytest.approx(-p * 1e-8, rel=0.02)
-
-
-def assert_creeps_at_ludwik_rate(mech, p=-5e6, dt=0.5):
-    """A contact held by a constant force F = -p A (grains of ``two_grains(h0=0)``, d = 1e-4 m) creeps at
-    v = d (sigma / k_s)^(1/m), sigma = F / A (n = 0). Each increment relaxes 2% of the elastic overlap,
-    so the measured mean rate matches within 5%."""
-    xs = [mech.advance(np.array([p]), np.array([False]), dt).positions[1, 0] for _ in range(5)]
-    v = -np.diff(xs).mean() / dt
-    assert v == pytest.approx(1e-4 * (-p / KS) ** (1 / M), rel=0.05)
 
 
 def test_contact_creeps_at_ludwik_rate():
@@ -148,7 +109,7 @@ def bonded_block(sign, rate=1e-3, viscoplastic=False):
             v = lin.get((i + off[0], j + off[1], k + off[2]))
             if v is not None:
                 bonds.append((u, v))
-                bk.append(bond_stiffness(np.full(3, s), ax, E, MAT["nu"]))
+                bk.append(bond_stiffness(np.full(3, s), ax, E, MAT.nu))
     L = n * s
     blocked = np.zeros((len(pos), 3), bool)
     vimp = np.zeros((len(pos), 3))
@@ -163,7 +124,7 @@ def bonded_block(sign, rate=1e-3, viscoplastic=False):
                       blocked_rot=np.ones((len(pos), 3), bool), vimp=vimp, on_face=on_face,
                       box=np.array([L, L, L]), pulled_face=1)
     from adapters.mechanics.yade import YadeMechanics
-    return YadeMechanics(scene, MAT, {"viscoplasticity": viscoplastic}, 1e-4, 0.7, 4.0, 1e-7,
+    return YadeMechanics(scene, MAT, 1e-7, viscoplastic, dt_step=1e-4, damping=0.7, mass_factor=4.0,
                          extra=(np.asarray(bonds), np.asarray(bk))), scene
 
 
@@ -198,7 +159,9 @@ def test_bonded_model_resolves_every_channel():
     from workflow.solidification import solidify
     case = load_case("suction", ["mechanics.grain_model=\"bonded\""])
     ms = solidify(case)
-    scene, grain, pair_ch, bonds, bond_k = build_units(case, ms, case["mechanics"]["sub_particles"])
+    s = case.settings
+    scene, grain, pair_ch, bonds, bond_k = build_units(s.mechanics, s.material, s.geometry.box, ms,
+                                                       s.mechanics.sub_particles)
     assert np.all(np.bincount(pair_ch, minlength=len(ms.channels.half_width)) >= 1)
     assert np.all(grain[scene.pairs[:, 0]] != grain[scene.pairs[:, 1]])          # members cross grains
     assert np.all(grain[bonds[:, 0]] == grain[bonds[:, 1]])                      # bonds stay inside
@@ -211,15 +174,15 @@ def test_bonded_model_resolves_every_channel():
 def test_grain_stress_under_uniform_suction_is_minus_p_isotropic():
     # Love-Weber of a grain whose facets all carry p: (1/V) sum (-p A n) (x) (x_c - x_g) = -p I exactly
     # (divergence theorem); shear springs of the small pull add < 2% of |p| of deviatoric stress.
-    from adapters.mechanics import increment_time, make_mechanics_solver
+    from adapters.mechanics import increment_time
     from adapters.mechanics.base import von_mises
     from workflow.solidification import solidify
     case = load_case("suction")
     ms = solidify(case)
     p = case["mechanics"]["imposed_pressure"]
-    with make_mechanics_solver(case, ms) as mech:
+    with mechanics(case, ms) as mech:
         C = len(ms.channels.half_width)
-        st = mech.advance(np.full(C, p), np.zeros(C, bool), increment_time(case))
+        st = mech.advance(np.full(C, p), np.zeros(C, bool), increment_time(case.settings.mechanics))
         S = st.grain_stress(mech.scene, np.full(C, p))
     interior = ~mech.scene.on_face.any(axis=1)
     assert interior.sum() > 0
