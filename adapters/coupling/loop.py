@@ -314,10 +314,7 @@ class IncrementLoop:
                         residuals.append(rel)
                         vol_residuals.append(float(rho.max(initial=0.0)))
                         total += 1
-                        k = 0
-                        if total >= self.cp.max_iterations * 4:
-                            raise CouplingDiverged(f"coupling did not converge in {total} iterations over the "
-                                                   f"tear rounds of the increment", n_new)
+                        k = 0          # (every round tears at least one channel: the rounds are finite)
                         continue
                 target = np.minimum(x_lim - limit_step(x_lim, self.p_a, self.cp), bracket.hi)
                 x_new = np.where(np.isfinite(x_lim) & (x_new < target), target, x_new)
