@@ -52,7 +52,9 @@ class CouplingDiverged(RuntimeError):
     def __init__(self, message: str, tears: int = 0, reason: str = "iterations"):
         super().__init__(message)
         self.tears = tears
-        self.reason = reason      # "iterations" | "equilibrium" (the DEM lost static equilibrium) | "pressure"
+        # "iterations" | "equilibrium" (the grains lost static equilibrium) | "dynamic" (not quasi-static)
+        # | "pressure" (non-finite) | "flow" (the flow solve failed)
+        self.reason = reason
 
 
 @dataclass
@@ -259,7 +261,12 @@ class IncrementLoop:
                                        f"{st.kinetic_state:.3e} J > elastic {st.elastic:.3e} J at the end of the "
                                        f"increment)", n_new, "equilibrium")
             wdot = (st.width - w_start) / dt
-            pc, p_nodal = self.flow.solve(st.width, wdot, torn, dt, self.p_nodal)
+            try:
+                pc, p_nodal = self.flow.solve(st.width, wdot, torn, dt, self.p_nodal)
+            except FloatingPointError as exc:
+                # a flow solve that cannot meet its backward error (an almost singular pocket): a shorter
+                # increment raises its compressibility term; the run ends with this line if none helps
+                raise CouplingDiverged(f"the flow solve failed ({exc})", n_new, "flow") from None
             hx = self.cl.cluster_mean(pc, lab, m)
             if not (np.all(np.isfinite(hx)) and np.all(np.isfinite(p_nodal))):
                 raise CouplingDiverged("non-finite pressure in the coupling iterations", n_new, "pressure")

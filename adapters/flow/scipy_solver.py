@@ -103,11 +103,5 @@ class ScipyFlow(FlowSolver):
             rz_new = r @ z
             pp = z + (rz_new / rz) * pp
             rz = rz_new
-        # CG stalls where a preconditioner built on an (almost) singular coarse level is no guide (a tiny
-        # pocket left by tears, with |r| stuck at |b|): a sparse direct solve, held to the same test
-        xd = spla.spsolve(A.tocsc(), b)
-        if np.all(np.isfinite(xd)) and np.linalg.norm(b - A @ xd) <= self.rtol * (nb + np.linalg.norm(d2 * xd)):
-            self.last_iterations = 1000
-            return xd
         raise FloatingPointError(f"scipy flow: AMG-CG did not reach the backward error {self.rtol:g} in 1000 "
-                                 f"iterations (|r| = {np.linalg.norm(r):.3e}, |b| = {nb:.3e}), nor a direct solve")
+                                 f"iterations (|r| = {np.linalg.norm(r):.3e}, |b| = {nb:.3e})")

@@ -105,7 +105,8 @@ def test_valid_case_values_end_in_a_verified_run_or_one_clear_error(tmp_path_fac
     except CouplingDiverged as exc:
         # the one line the user gets names what did not converge
         assert "\n" not in str(exc) and ("coupling" in str(exc) or "quasi-static" in str(exc)
-                                         or "equilibrium" in str(exc) or "Newton" in str(exc))
+                                         or "equilibrium" in str(exc) or "Newton" in str(exc)
+                                         or "flow solve failed" in str(exc))
         return
     assert_trustworthy(c, s, h)
 
