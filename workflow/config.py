@@ -245,7 +245,19 @@ def _check_consistency(case: Case) -> None:
     size = case["flow"]["mesh_size"]
     if 0.0 < size < 0.05:
         raise CaseError(f"flow.mesh_size = {size!r}: allowed 0 (the centroid fan) or a number >= 0.05 and <= 4")
+    eff = case["effects"]
+    if eff["shrinkage"] and not (eff["solidification"] and eff["flow"]):
+        raise CaseError("effects.shrinkage = true: the 2 beta v* source needs effects.solidification = true (v* is the "
+                        "speed of the cooling) and effects.flow = true")
     kind = case["scene"]["kind"]
+    if kind == "feeding":
+        bc = [case["flow"][f"bc_{f}"] for f in FACES]
+        if bc.count("pressure") != 1 or bc.count("flux") != 0:
+            raise CaseError("scene.kind = 'feeding': needs one face with flow.bc_* = 'pressure' (the fed face) and "
+                            "every other face 'closed'")
+        if not case["feeding"]["end_gs"] > case["solidification"]["target_gs"]:
+            raise CaseError(f"feeding.end_gs = {case['feeding']['end_gs']!r}: must exceed solidification.target_gs = "
+                            f"{case['solidification']['target_gs']!r} (the g_s the cooling starts from)")
     if kind == "permeability":
         faces = [f for f in FACES if case["flow"][f"bc_{f}"] == "pressure"]
         fluxes = [f for f in FACES if case["flow"][f"bc_{f}"] == "flux"]

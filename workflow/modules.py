@@ -6,7 +6,8 @@ or ``modules.loop()``; a solver process starts on the first call that needs it a
 (flow only) never starts YADE and a dry test never starts FreeFEM. ``started`` lists the solvers
 actually started (every summary records it), ``assembled`` every component in the order it was made:
 ``mechanics:<solver>``, ``viscoplasticity`` (the Ludwik relaxation of the mechanics), ``flow:<solver>``,
-``flow participant``, ``failure rule``, ``compressibility`` (the (2h/K_l) dp/dt term of the participant's
+``flow participant``, ``shrinkage`` (the 2 beta v* source of the participant's increment problems, only
+with effects.shrinkage), ``failure rule``, ``compressibility`` (the (2h/K_l) dp/dt term of the participant's
 increment problems; a permeability scene solves the steady problem) and the loop (``partitioned loop`` /
 ``monolithic loop``).
 With ``coupling.scheme = "monolithic"`` the mechanics is the in-process reference model whatever
@@ -52,11 +53,25 @@ class Modules:
             from adapters.flow.participant import FlowParticipant
             s, ms = self.settings, self.ms
             solver = None if self.monolithic and s.effects.deformation else self.flow_solver()
+            shrinkage = None
+            if s.effects.shrinkage:
+                from adapters.flow.shrinkage import Shrinkage
+                shrinkage = Shrinkage(s.material.beta, len(ms.channels.half_width))
             self._flow = FlowParticipant(ms.network, len(ms.channels.half_width), s.flow, s.material,
                                          float(ms.channels.half_width.mean()), s.geometry.box,
-                                         compressible=s.effects.compressibility, solver=solver)
+                                         compressible=s.effects.compressibility, solver=solver, shrinkage=shrinkage)
             self.assembled.append("flow participant")
+            if shrinkage is not None:
+                self.assembled.append("shrinkage")
         return self._flow
+
+    def flow_increments(self):
+        """The flow participant of a scene that solves its increment problems itself, without a loop (the
+        feeding scene), with ``compressibility`` listed when those problems have it."""
+        flow = self.flow()
+        if self.settings.effects.compressibility and "compressibility" not in self.assembled:
+            self.assembled.append("compressibility")
+        return flow
 
     def mechanics(self):
         if self._mech is None:

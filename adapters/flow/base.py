@@ -1,12 +1,18 @@
 """The flow-solver interface and the discrete problem every flow solver must solve.
 
-Per triangle t of the channel network (P0 data): half-width h [m] (wet if h > h_closed), torn flag, source s = 2 beta v* + wdot
-[m/s]. Per node (P1): old pressure p_old [Pa] and a held mask/value (dry or isolated nodes). Per box face:
-closed | pressure (value [Pa]) | flux (inflow superficial velocity u [m/s] over the face area).
+Per triangle t of the channel network (P0 data): half-width h [m] (wet if h > h_closed), torn flag, opening
+rate ``source`` = wdot [m/s] (the full width's rate, v_sn+ - v_sn-) and, only with the shrinkage component
+(effects.shrinkage), the solidification speed ``v_star`` = v* [m/s] of each of the channel's two
+solid-liquid interfaces with the shrinkage factor ``beta`` = rho_s/rho_l - 1 [-]. Per node (P1): old
+pressure p_old [Pa] and a held mask/value (dry or isolated nodes). Per box face: closed | pressure
+(value [Pa]) | flux (inflow superficial velocity u [m/s] over the face area).
 
-    int k grad p . grad v + sum_i m_i p_i v_i = - int s v + sum_i m_i p_old,i v_i + int_face q_in v
+    int k grad p . grad v + sum_i m_i p_i v_i = - int (wdot + 2 beta v*) v + sum_i m_i p_old,i v_i + int_face q_in v
     k = 2 h^3 / (3 mu),   m_i = sum_{t ni i} (2 h_t / (K_l dt)) A_t / 3   (lumped compressibility)
     q_in = u A_face 2h / int_face 2h ds   (inflow per unit edge length, shared in proportion to width)
+
+The shrinkage load -int 2 beta v* v is assembled only when ``v_star`` is given (None: the problem, its
+assembly and its FreeFEM request are those of a code without the term, bit for bit).
 
 Held nodes (pressure faces, marked nodes) are imposed exactly. Every implementation returns the nodal
 pressure; :func:`channel_fluxes` and :func:`face_flows` post-process it the same way for all of them.
@@ -37,6 +43,8 @@ class FlowProblem:
     held: np.ndarray | None = None  # (n_nodes,) bool, extra held nodes
     held_value: np.ndarray | None = None
     h_closed: float = 0.0           # [m] a triangle with h <= h_closed carries no liquid
+    v_star: np.ndarray | None = None  # (n_tri,) [m/s] solidification speed of each interface; None: no shrinkage term
+    beta: float = 0.0               # [-] shrinkage factor rho_s/rho_l - 1 (read only with v_star)
 
     def __post_init__(self):
         n_tri = len(self.h)
@@ -53,6 +61,10 @@ class FlowProblem:
             setattr(self, name, arr)
         if np.any(self.h < 0):
             raise ValueError("flow problem: negative channel half-width")
+        if self.v_star is not None:
+            self.v_star = np.asarray(self.v_star, float)
+            if self.v_star.shape != self.h.shape or not np.all(np.isfinite(self.v_star)):
+                raise FloatingPointError("flow problem: v_star must be finite, one value per triangle")
 
 
 class FlowSolver(Closable):
@@ -181,16 +193,28 @@ def stiffness(network, k_tri: np.ndarray) -> sp.csr_matrix:
 
 def operator_parts(network, problem: FlowProblem):
     """The three pieces of the discrete operator: stiffness K, lumped compressibility m_i [per node]
-    and the source load s_i = int s v [per node], wet triangles only."""
+    and the source load s_i = int (wdot + 2 beta v*) v [per node], wet triangles only (the shrinkage
+    part only when ``problem.v_star`` is given)."""
     wet = wet_mask(problem)
     K = stiffness(network, np.where(wet, 2 * problem.h ** 3 / (3 * problem.mu), 0.0))
-    third = network.tri_area() / 3
-    tri = network.triangles.ravel()
-    n = network.n_nodes
-    m = np.bincount(tri, weights=np.repeat(np.where(wet, 2 * problem.h, 0) * third, 3), minlength=n) * (
-        problem.inv_dt / problem.K_l)
-    src = np.bincount(tri, weights=np.repeat(np.where(wet, problem.source, 0) * third, 3), minlength=n)
+    m = _nodal_integral(network, np.where(wet, 2 * problem.h, 0)) * (problem.inv_dt / problem.K_l)
+    src = _nodal_integral(network, np.where(wet, problem.source, 0))
+    if problem.v_star is not None:
+        src = src + shrinkage_load(network, problem)
     return K, m, src
+
+
+def _nodal_integral(network, per_tri: np.ndarray) -> np.ndarray:
+    """int f v_i dA per node for a P0 field f: f_t A_t / 3 to each vertex of t."""
+    third = network.tri_area() / 3
+    return np.bincount(network.triangles.ravel(), weights=np.repeat(per_tri * third, 3), minlength=network.n_nodes)
+
+
+def shrinkage_load(network, problem: FlowProblem) -> np.ndarray:
+    """The shrinkage source of eq. 2 as a nodal load int 2 beta v* v [m3/s] (wet triangles only): the
+    liquid volume per unit time that solidification at v* on both faces of a channel draws from the
+    network (the solid formed, 2 v* per unit area, needs (1 + beta) times its volume of liquid)."""
+    return _nodal_integral(network, np.where(wet_mask(problem), 2 * problem.beta * problem.v_star, 0))
 
 
 def face_flows(network, problem: FlowProblem, p: np.ndarray, box) -> np.ndarray:

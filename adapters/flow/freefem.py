@@ -1,7 +1,8 @@
 """FreeFEM flow solver: one persistent ``FreeFem++-nw`` process running freefem_scripts/lubrication.edp.
 
 The network is written once as a medit mesh; each solve sends one request of native-endian doubles
-over a named pipe (bfstream: a long count then the data for each array) and reads back the nodal
+over a named pipe (bfstream: a long count then the data for each array; the per-triangle v* of the
+shrinkage term only when the problem has one) and reads back the nodal
 pressure, a status word and the net outflow of each face [m3/s] that FreeFEM computes from its own
 assembly (``last_face_flows``; the same definition as :func:`adapters.flow.base.face_flows`, which
 uses Python's assembly). The process is started by the constructor and stopped by ``close()``.
@@ -64,12 +65,15 @@ class FreeFemFlow(FlowSolver):
 
     def _request(self, problem: FlowProblem, command: float) -> np.ndarray:
         direct = 1.0 if self.linear_solver == "direct" else 0.0
+        shrink = problem.v_star is not None      # the shrinkage array is sent, and assembled, only then
         msg = b"".join([
             struct.pack("=d", command),
-            _arr([problem.mu, problem.K_l, problem.inv_dt, self.rtol, direct, problem.h_closed]),
+            _arr([problem.mu, problem.K_l, problem.inv_dt, self.rtol, direct, problem.h_closed, float(shrink),
+                  problem.beta]),
             _arr(problem.h), _arr(problem.torn.astype(float)), _arr(problem.source),
             _arr(problem.p_old), _arr(problem.held.astype(float)), _arr(problem.held_value),
             _arr([BC_CODE[t] for t in problem.bc_type]), _arr(problem.bc_value), _arr(face_areas(self.box)),
+            _arr(problem.v_star) if shrink else b"",
         ])
         n = self.n_nodes
         with self.proc.call("solve" if command == 1.0 else "echo"):   # under the watchdog (adapters/process.py)

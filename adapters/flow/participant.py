@@ -5,6 +5,7 @@ It turns the channel full widths w_c [m], their rates wdot_c [m/s], the torn set
     h_t = w_c / 2 on each triangle t of channel c, wet if h_t > h_closed and c is intact,
     h_closed = flow.h_closed_fraction x the initial mean half-width,
     s_t = wdot_c,  inv_dt = 1/dt (0 without effects.compressibility: the steady problem),
+    v*_t = v*_c and beta (only with the shrinkage component, effects.shrinkage: adapters/flow/shrinkage.py),
     box faces: flow.bc_<face> with flow.value_<face>; nodes no wet triangle anchors held at p_a;
 the crack-front condition p <= p_a on the nodes shared by a torn and an intact wet triangle (the
 meniscus holds suction, up to the failure criterion, but no over-pressure: liquid pushed above p_a is
@@ -36,10 +37,11 @@ def channel_mean_operator(network, n_channels: int) -> sp.csr_matrix:
 
 class FlowParticipant:
     """``flow`` and ``material`` are the case's [flow] and [material] settings; ``h_mean`` the initial mean
-    channel half-width [m]; ``solver`` the flow solver (None: the problems are only assembled)."""
+    channel half-width [m]; ``solver`` the flow solver (None: the problems are only assembled);
+    ``shrinkage`` the shrinkage component (None: the increment problems have no 2 beta v* term)."""
 
     def __init__(self, network, n_channels: int, flow, material, h_mean: float, box, compressible: bool = True,
-                 solver=None):
+                 solver=None, shrinkage=None):
         self.network = network
         self.C = n_channels
         self.solver = solver
@@ -49,6 +51,7 @@ class FlowParticipant:
         self.bc_type = tuple(getattr(flow, f"bc_{f}") for f in FACES)
         self.bc_value = tuple(getattr(flow, f"value_{f}") for f in FACES)
         self.compressible = compressible
+        self.shrinkage = shrinkage
         self.P = channel_mean_operator(network, n_channels)
         self._assembly = None
 
@@ -56,12 +59,14 @@ class FlowParticipant:
         """Per channel: carries liquid (h = w/2 above h_closed, not torn)."""
         return is_wet(0.5 * width, self.h_closed, torn)
 
-    def problem(self, h, source, p_old, inv_dt: float, torn=None) -> FlowProblem:
-        """The discrete problem for per-triangle h [m] and source [m/s], nodes no wet triangle anchors held
-        at p_a."""
+    def problem(self, h, source, p_old, inv_dt: float, torn=None, v_star=None, bc=None) -> FlowProblem:
+        """The discrete problem for per-triangle h [m], source [m/s] and (shrinkage) v* [m/s], nodes no wet
+        triangle anchors held at p_a; ``bc`` = (types, values) replaces the case's face conditions."""
         net = self.network
+        bc_type, bc_value = bc if bc is not None else (self.bc_type, self.bc_value)
+        shrink = {} if v_star is None else {"v_star": v_star, "beta": self.shrinkage.beta}
         prob = FlowProblem(h=h, source=source, p_old=p_old, mu=self.mu, K_l=self.K_l, inv_dt=inv_dt,
-                           bc_type=self.bc_type, bc_value=self.bc_value, torn=torn, h_closed=self.h_closed)
+                           bc_type=bc_type, bc_value=bc_value, torn=torn, h_closed=self.h_closed, **shrink)
         prob.held = isolated_nodes(net, prob)
         prob.held_value = np.full(net.n_nodes, self.p_a)
         return prob
@@ -73,13 +78,15 @@ class FlowParticipant:
         h = 0.5 * width[net.tri_channel]
         if wet is not None:
             h = np.where(wet, np.maximum(h, self.h_closed * (1 + 1e-9) + 1e-300), 0.0)
+        v_star = None if self.shrinkage is None else self.shrinkage.v_star[net.tri_channel]
         return self.problem(h, wdot[net.tri_channel], p_old, (1.0 / dt) if self.compressible else 0.0,
-                            torn[net.tri_channel])
+                            torn[net.tri_channel], v_star)
 
-    def steady_problem(self, half_width) -> FlowProblem:
-        """Steady flow through the channels as they are (no sources, no compressibility, none torn)."""
+    def steady_problem(self, half_width, bc=None) -> FlowProblem:
+        """Steady flow through the channels as they are (no sources, no compressibility, none torn);
+        ``bc`` as in :meth:`problem`."""
         h = half_width[self.network.tri_channel]
-        return self.problem(h, np.zeros(len(h)), np.zeros(self.network.n_nodes), 0.0)
+        return self.problem(h, np.zeros(len(h)), np.zeros(self.network.n_nodes), 0.0, bc=bc)
 
     def crack_front(self, prob: FlowProblem) -> np.ndarray:
         """Nodes shared by a torn triangle and an intact wet one (the liquid meets the crack's air there)."""

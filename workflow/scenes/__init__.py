@@ -10,6 +10,7 @@ REQUIRED_EFFECTS = {
     "permeability": {"flow": True, "deformation": False},
     "suction": {"flow": False, "deformation": True, "failure": False},
     "tensile": {"deformation": True, "solidification": False},
+    "feeding": {"flow": True, "deformation": False, "solidification": True, "shrinkage": True, "failure": False},
 }
 
 
@@ -20,6 +21,8 @@ def scene_runner(kind: str):
         from .permeability import run
     elif kind in ("suction", "tensile"):
         from .tensile import run
+    elif kind == "feeding":
+        from .feeding import run
     else:
         raise NotImplementedError(f"scene.kind = {kind!r} is not implemented yet")
     return run
