@@ -101,32 +101,42 @@ def wet_mask(problem: FlowProblem) -> np.ndarray:
     return is_wet(problem.h, problem.h_closed, problem.torn)
 
 
+def wet_components(network, problem: FlowProblem):
+    """Per node: whether a wet triangle touches it, and the label of its wet cluster (nodes linked by wet
+    triangles; untouched nodes are clusters of their own)."""
+    from scipy.sparse.csgraph import connected_components
+    n = network.n_nodes
+    tri = network.triangles[wet_mask(problem)]
+    touched = np.zeros(n, dtype=bool)
+    touched[tri.ravel()] = True
+    rows = np.concatenate([tri[:, 0], tri[:, 1], tri[:, 2]])
+    cols = np.concatenate([tri[:, 1], tri[:, 2], tri[:, 0]])
+    g = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+    return touched, connected_components(g, directed=False)[1]
+
+
 def isolated_nodes(network, problem: FlowProblem) -> np.ndarray:
     """Nodes no wet triangle touches, and nodes of wet clusters with nothing to fix their pressure.
 
     A cluster fixes its pressure if it has a pressure face node, a held node or (inv_dt > 0) a
     compressibility term. Nodes returned here are held at p_a by the caller: they carry no flux.
     """
-    from scipy.sparse.csgraph import connected_components
-    n = network.n_nodes
-    wet = wet_mask(problem)
-    tri = network.triangles[wet]
-    touched = np.zeros(n, dtype=bool)
-    touched[tri.ravel()] = True
-    out = ~touched
     if problem.inv_dt > 0:
-        return out
-    rows = np.concatenate([tri[:, 0], tri[:, 1], tri[:, 2]])
-    cols = np.concatenate([tri[:, 1], tri[:, 2], tri[:, 0]])
-    g = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
-    ncomp, lab = connected_components(g, directed=False)
-    anchored = np.zeros(ncomp, dtype=bool)
+        touched = np.zeros(network.n_nodes, dtype=bool)
+        touched[network.triangles[wet_mask(problem)].ravel()] = True
+        return ~touched
+    touched, lab = wet_components(network, problem)
     fixed = problem.held.copy()
     for j, t in enumerate(problem.bc_type):
         if t == "pressure":
             fixed |= network.node_face[:, j]
-    anchored[np.unique(lab[fixed & touched])] = True
-    return out | (touched & ~anchored[lab])
+    return ~touched | (touched & ~np.isin(lab, lab[fixed & touched]))
+
+
+def connected_to_face(network, problem: FlowProblem, face: int) -> np.ndarray:
+    """Nodes of the wet clusters that touch box face ``face`` (index into FACES): the liquid fed from it."""
+    touched, lab = wet_components(network, problem)
+    return touched & np.isin(lab, lab[network.node_face[:, face] & touched])
 
 
 def gradients(network, p: np.ndarray):

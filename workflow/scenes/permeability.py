@@ -21,15 +21,25 @@ def carman_kozeny(gs):
     return (1 - np.asarray(gs, float)) ** 3 / 5
 
 
-def face_mean_pressure(net, prob, p, face: str) -> float:
-    """Mean pressure on the box face ``face`` [Pa], weighted by the wet width times the length of its edges."""
+def face_mean_pressure(net, prob, p, face: str, nodes=None) -> float:
+    """Mean pressure on the box face ``face`` [Pa], weighted by the wet width times the length of its edges
+    (``nodes``: only the edges whose two nodes it marks)."""
     sel = net.edges_on(face)
+    if nodes is not None:
+        sel &= nodes[net.edges[:, 0]] & nodes[net.edges[:, 1]]
     e = net.edges[sel]
     tri = net.edge_owner()[sel]
     w = np.where(wet_mask(prob)[tri], 2 * prob.h[tri], 0.0) * np.linalg.norm(
         net.points[e[:, 1]] - net.points[e[:, 0]], axis=1)
     pe = 0.5 * (p[e[:, 0]] + p[e[:, 1]])
     return float((w * pe).sum() / w.sum())
+
+
+def darcy_permeability(net, prob, p, flux_face: str, q: float, p0: float, L: float, mu: float):
+    """Permeability K = q mu L / (p1 - p0) [m2] of the steady solution ``p`` of ``prob`` (superficial
+    velocity q [m/s] in through ``flux_face``, p0 [Pa] held on the opposite face at distance L [m]) and p1."""
+    p1 = face_mean_pressure(net, prob, p, flux_face)
+    return q * mu * L / (p1 - p0), p1
 
 
 def run(ctx) -> dict:
@@ -43,9 +53,8 @@ def run(ctx) -> dict:
     jp = next(j for j, t in enumerate(prob.bc_type) if t == "pressure")
     q = f[f"value_{f['flux_face']}"]
     p0 = prob.bc_value[jp]
-    p1 = face_mean_pressure(net, prob, p, f["flux_face"])
-    L = case["geometry"]["box"][jq // 2]
-    K = q * case["material"]["mu_l"] * L / (p1 - p0)
+    K, p1 = darcy_permeability(net, prob, p, f["flux_face"], q, p0, case["geometry"]["box"][jq // 2],
+                               case["material"]["mu_l"])
     gs = ms.solid.gs
     Ss = ms.channels.Ss
     flows = face_flows(net, prob, p, case["geometry"]["box"])

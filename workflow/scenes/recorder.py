@@ -149,7 +149,7 @@ class History:
     def add(self, **row):
         self.rows.append(row)
 
-    def write(self, path, **extra):
+    def write(self, path, units: str = "strain [-], stress/pressures [Pa], energies [J]", **extra):
         import h5py
         if not self.rows:
             return
@@ -163,7 +163,7 @@ class History:
                     f["residual_offsets"] = np.concatenate([[0], np.cumsum([len(r["residuals"]) for r in self.rows])])
                 else:
                     f[key] = np.array([r[key] for r in self.rows], dtype=float)
-            f.attrs["units"] = "strain [-], stress/pressures [Pa], energies [J]"
+            f.attrs["units"] = units
 
     def plots(self, out, case, init_strain):
         import matplotlib

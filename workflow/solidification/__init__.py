@@ -2,6 +2,7 @@
 
 ``solidify(case)`` is the stage the workflow runs; it returns a :class:`Microstructure` that every
 other module reads (the flow network, the mechanics scene, the failure rule). It touches no solver.
+:mod:`.cooling` continues its solidification path in time during a test (effects.solidification).
 """
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import numpy as np
 from adapters.network import Network
 
 from .channels import Channels, build_network, channel_widths
-from .microsegregation import Alloy, SolidState, build_table, state_at_solid_fraction
+from .microsegregation import Alloy, SolidificationTable, SolidState, build_table, state_at_solid_fraction
 from .tessellation import Pyramids, Tessellation, pyramids, random_nuclei, tessellate
 
 
@@ -25,6 +26,7 @@ class Microstructure:
     channels: Channels
     network: Network
     wall_s: float
+    table: SolidificationTable | None = None   # f_s(T, H) of the path, for cooling during a test (cooling.py)
 
     def summary(self) -> dict:
         h = self.channels.half_width
@@ -71,4 +73,4 @@ def solidify(case) -> Microstructure:
                                     alloy.T_eut)
     ch = channel_widths(tess, pyr, state.pyramid_fs)
     net = channel_network(tess, ch.facet, case["flow"]["mesh_size"])
-    return Microstructure(tess, pyr, state, ch, net, time.perf_counter() - t0)
+    return Microstructure(tess, pyr, state, ch, net, time.perf_counter() - t0, table)

@@ -153,6 +153,17 @@ def build_table(alloy: Alloy, heights: np.ndarray, model: str, D_s: float, cooli
     return SolidificationTable(T=T, heights=Hs, fs=np.asarray(rows))
 
 
+def fractions_at_temperature(table: SolidificationTable, pyr_height, T: float) -> np.ndarray:
+    """Solid fraction of pyramids of heights ``pyr_height`` [m] at temperature T [K], T_eut <= T <= T_liq:
+    linear in T between the grid temperatures (as :func:`state_at_solid_fraction` interpolates)."""
+    Tg = table.T
+    if not Tg[-1] <= T <= Tg[0]:
+        raise ValueError(f"temperature {T:.6g} K outside the solidification path [{Tg[-1]:.6g}, {Tg[0]:.6g}] K")
+    j = min(max(int(np.searchsorted(-Tg, -T)), 1), len(Tg) - 1)    # Tg[j - 1] >= T >= Tg[j]
+    a = (Tg[j - 1] - T) / (Tg[j - 1] - Tg[j])
+    return (1 - a) * table.fraction(pyr_height, j - 1) + a * table.fraction(pyr_height, j)
+
+
 @dataclass
 class SolidState:
     gs: float                # RVE solid fraction reached
