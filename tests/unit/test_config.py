@@ -69,6 +69,30 @@ def test_scene_needs_its_effects():
         check_scene_effects(case)
 
 
+@pytest.mark.parametrize("overrides, words", [
+    (["effects.shrinkage=true"], ["effects.shrinkage = true", "effects.solidification = true"]),
+    (["effects.shrinkage=true", "effects.solidification=true"], ["effects.shrinkage = true", "effects.flow = true"]),
+])
+def test_shrinkage_needs_solidification_and_flow(overrides, words):
+    with pytest.raises(CaseError) as err:
+        build_case({}, overrides)
+    for w in words:
+        assert w in str(err.value)
+
+
+@pytest.mark.parametrize("overrides, words", [
+    (["flow.bc_z_max=pressure"], ["scene.kind = 'feeding'", "one face with flow.bc_* = 'pressure'"]),
+    (["flow.bc_z_max=flux"], ["scene.kind = 'feeding'", "every other face 'closed'"]),
+    (["feeding.end_gs=0.85"], ["feeding.end_gs = 0.85", "must exceed solidification.target_gs = 0.85"]),
+    (["effects.shrinkage=false"], ["effects.shrinkage = false", "'feeding' needs effects.shrinkage = true"]),
+])
+def test_the_feeding_scene_needs_one_fed_face_a_later_end_and_shrinkage(overrides, words):
+    with pytest.raises(CaseError) as err:
+        check_scene_effects(load_case("feeding", overrides))
+    for w in words:
+        assert w in str(err.value)
+
+
 def test_command_line_reports_one_line_and_exit_code_2(tmp_results):
     bad = tmp_results / "bad.toml"
     bad.write_text("[solidification]\ntarget_gs = 1.2\n")

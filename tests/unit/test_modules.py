@@ -1,4 +1,5 @@
 """What a scene assembles from [effects] (workflow/modules.py): each component only when its effect is on."""
+import numpy as np
 import pytest
 
 from adapters.coupling.loop import IncrementLoop
@@ -49,3 +50,32 @@ def test_a_suction_scene_has_no_flow_and_no_failure():
     assert m.assembled == ["mechanics:reference", "viscoplasticity", "partitioned loop"]
     with pytest.raises(ModuleNotEnabled, match="effects.flow = false"):
         m.flow()
+
+
+def test_the_feeding_scene_assembles_the_shrinkage_term_and_other_scenes_do_not():
+    case = load_case("feeding", ["geometry.n_grains=20", "geometry.box=[2.7e-4,2.7e-4,2.7e-4]", "flow.solver=scipy"])
+    m = Modules(case, solidify(case))
+    try:
+        flow = m.flow_increments()
+        assert m.assembled == ["flow:scipy", "flow participant", "shrinkage", "compressibility"]
+        assert m.started == ["flow:scipy"]
+        C = flow.C
+        v = np.linspace(0, 1e-8, C)
+        flow.shrinkage.set_rate(v)
+        prob = flow.increment_problem(np.full(C, 2e-6), np.zeros(C), np.zeros(C, bool), 1.0, np.zeros(flow.network.n_nodes))
+        assert prob.beta == case["material"]["beta"] and np.array_equal(prob.v_star, v[flow.network.tri_channel])
+        assert flow.steady_problem(np.full(C, 1e-6)).v_star is None      # the permeability problem has none
+    finally:
+        m.close()
+    # a coupled tensile test and a permeability scene: no shrinkage component, no v* in their problems
+    loop, m = assembled("gs094")
+    assert "shrinkage" not in m.assembled and loop.flow.shrinkage is None
+    C = loop.flow.C
+    assert loop.flow.increment_problem(np.full(C, 2e-6), np.zeros(C), np.zeros(C, bool), 1.0,
+                                       np.zeros(loop.flow.network.n_nodes)).v_star is None
+    case = load_case("smoke", ["flow.solver=scipy"])
+    m = Modules(case, solidify(case))
+    try:
+        assert m.flow().shrinkage is None and "shrinkage" not in m.assembled
+    finally:
+        m.close()
