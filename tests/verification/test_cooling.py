@@ -42,7 +42,7 @@ def test_v_star_carries_exactly_the_solid_the_interior_pyramids_form(ms):
     interior = np.isin(ms.pyr.facet, ms.channels.facet)
     fs = [fractions_at_temperature(ms.table, ms.pyr.height, T) for T in (T0 - 2 * rate * dt, T0 - 3 * rate * dt)]
     solid = (ms.pyr.volume * (fs[1] - fs[0]))[interior].sum()
-    assert (2 * st.v_star * area).sum() * dt == pytest.approx(solid, rel=1e-12)
+    assert (2 * st.v_star * area).sum() * dt == pytest.approx(solid, rel=1e-12, abs=0)
     assert st.gs > ms.solid.gs
 
 

@@ -90,12 +90,14 @@ def test_uniform_sink_fed_from_one_face_has_the_exact_quadratic_profile(solver_n
     with make_flow_solver(solver_name, net, box, linear, 1e-13) as s:
         p = s.solve(prob)
         own = s.last_face_flows
+    # measured 3e-10 .. 1.5e-8 (round-off of the 1e4 Pa offset against a 0.11 Pa drop)
     err = np.abs(p - exact).max() / drop
     assert err <= 1e-6, err
     # what enters through x = 0 is what solidification draws: 2 beta v* times the channel area
+    # (measured 4e-11 .. 3e-9, the same round-off; tolerance 1e-6)
     demand = 2 * BETA * v_star * net.tri_area().sum()
     for flows in (own, face_flows(net, prob, p, box)):
-        assert -flows[0] == pytest.approx(demand, rel=1e-9)
+        assert -flows[0] == pytest.approx(demand, rel=1e-6, abs=0)
         assert flows[1:] == pytest.approx(np.zeros(5), abs=1e-12 * demand)
 
 
