@@ -90,7 +90,8 @@ def run(ctx) -> dict:
         pocket[net.triangles[wet & ~fed_tri].ravel()] = True
         row = dict(gs=st.gs, time_s=st.time_s, temperature_K=st.temperature_K,
                    dp_far_Pa=p0 - face_mean_pressure(net, prob, p, FACES[jo], fed), dp_max_Pa=p0 - p[fed].min(),
-                   dp_darcy_Pa=dp_darcy, permeability_m2=K, dp_darcy_two_pressure_Pa=s.material.mu_l * q_v * L ** 2 / (2 * K_pp),
+                   dp_darcy_Pa=dp_darcy, permeability_m2=K,
+                   dp_darcy_two_pressure_Pa=s.material.mu_l * q_v * L ** 2 / (2 * K_pp),
                    permeability_two_pressure_m2=K_pp, q_v_per_s=q_v,
                    inflow_over_demand=-face_flows(net, prob, p, box)[jf] / demand,
                    fed_liquid_fraction=liquid[fed_tri].sum() / liquid.sum(),
@@ -104,7 +105,7 @@ def run(ctx) -> dict:
     write_network_xdmf(out / "pressure.xdmf", net, {"half_width_m": prob.h}, {"pressure_Pa": p})
     if s.output.png:
         _plot(out / "feeding.png", hist, case.name)
-    return _summary(hist, dt, FACES[jf])
+    return _summary(hist, dt, FACES[jf], ms.solid.gs)
 
 
 def _two_pressure_permeability(flow, half_width, jf, jo, L, box, mu, dP) -> float:
@@ -123,13 +124,13 @@ def _column(hist, key):
     return np.array([r[key] for r in hist.rows])
 
 
-def _summary(hist, dt, face) -> dict:
+def _summary(hist, dt, face, gs_start) -> dict:
     ratio = _column(hist, "dp_far_Pa") / _column(hist, "dp_darcy_Pa")
     ratio_pp = _column(hist, "dp_far_Pa") / _column(hist, "dp_darcy_two_pressure_Pa")
     last = hist.rows[-1]
     return {
         "fed_face": face, "increments": len(hist.rows), "dt_s": float(dt),
-        "gs_start": float(hist.rows[0]["gs"]), "gs_end": float(last["gs"]),
+        "gs_start": float(gs_start), "gs_end": float(last["gs"]),
         "temperature_end_K": float(last["temperature_K"]),
         "dp_far_end_Pa": float(last["dp_far_Pa"]), "dp_max_end_Pa": float(last["dp_max_Pa"]),
         "dp_darcy_end_Pa": float(last["dp_darcy_Pa"]), "permeability_end_m2": float(last["permeability_m2"]),
