@@ -111,8 +111,13 @@ class FailureRule:
         """The torn set after the criterion on the channel pressures p [Pa] and half-widths [m]."""
         return apply_failure(self.graph, p, half_width, torn, self.gamma_cos, self.p_a, cascade=self.cascade_held)
 
-    def apply_generation(self, p: np.ndarray, half_width: np.ndarray, torn: np.ndarray) -> np.ndarray:
-        """One generation of tears (the channels open to the air that fail on p now), whatever the cascade."""
+    def limit_generation(self, x_at: np.ndarray, lab: np.ndarray, limited: np.ndarray, deviation: np.ndarray,
+                         half_width: np.ndarray, torn: np.ndarray) -> np.ndarray:
+        """The torn set after one generation of limit tears (whatever the cascade setting): the criterion on
+        the cluster pressures ``x_at`` [Pa] plus the channels' ``deviation`` from their cluster means, on the
+        clusters flagged ``limited`` only (channel labels ``lab``, -1 outside every cluster: none tears)."""
+        j = np.maximum(lab, 0)
+        p = np.where((lab >= 0) & limited[j], x_at[j] + deviation, np.inf)
         return apply_failure(self.graph, p, half_width, torn, self.gamma_cos, self.p_a, cascade=False)
 
     def first_tear_pressure(self, half_width: np.ndarray, torn: np.ndarray, lab: np.ndarray, m: int,

@@ -25,3 +25,25 @@ def assert_creeps_at_ludwik_rate(mech, p=-5e6, dt=0.5):
     xs = [mech.advance(np.array([p]), np.array([False]), dt).positions[1, 0] for _ in range(5)]
     v = -np.diff(xs).mean() / dt
     assert v == pytest.approx(1e-4 * (-p / KS) ** (1 / M), rel=0.05)
+
+
+def run_in(directory, name: str, overrides: list):
+    """Run case ``name`` with ``overrides`` from ``directory`` (its results/ go there); returns the case,
+    its summary, the run's output folder and its history.h5 as a dict of arrays."""
+    import os
+
+    import h5py
+
+    from workflow.config import load_case
+    from workflow.run import run_case
+    cwd = os.getcwd()
+    os.chdir(directory)
+    try:
+        case = load_case(name, overrides)
+        summary = run_case(case)
+    finally:
+        os.chdir(cwd)
+    out = directory / "results" / name
+    with h5py.File(out / "history.h5") as f:
+        hist = {k: f[k][:] for k in f}
+    return case, summary, out, hist

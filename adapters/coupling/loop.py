@@ -304,9 +304,7 @@ class IncrementLoop:
                 if limited.any():
                     # the failure rule on the pressures the mechanics carried plus the deviations of the last
                     # verified field (the flow's own deviations are not converged here)
-                    test = np.where((lab >= 0) & limited[np.maximum(lab, 0)], self.cl.expand(x, lab) + self.p_dev,
-                                    np.inf)
-                    new = self.failure.apply_generation(test, 0.5 * st.width, torn)
+                    new = self.failure.limit_generation(x, lab, limited, self.p_dev, 0.5 * st.width, torn)
                     if (new & ~torn).any():
                         n_tear = int((new & ~torn).sum())
                         n_new += n_tear

@@ -302,9 +302,7 @@ class MonolithicLoop:
                 at = x_lim - limit_step(x_lim, self.p_a, self.cp)
                 limited = np.isfinite(x_lim) & (x < at)
                 if limited.any():
-                    test = np.where((lab >= 0) & limited[np.maximum(lab, 0)], self.cl.expand(at, lab) + self.p_dev,
-                                    np.inf)
-                    new = self.failure.apply_generation(test, 0.5 * w, torn)
+                    new = self.failure.limit_generation(at, lab, limited, self.p_dev, 0.5 * w, torn)
                     n_limit += int((new & ~torn).sum())
                 else:
                     new = self.failure.apply(pc, 0.5 * w, torn)

@@ -3,8 +3,7 @@ import h5py
 import numpy as np
 import pytest
 
-from workflow.config import load_case
-from workflow.run import run_case
+from ..scenes import run_in
 
 pytestmark = [pytest.mark.yade, pytest.mark.freefem]
 
@@ -18,18 +17,7 @@ TINY = ["geometry.n_grains=40", "geometry.box=[3.42e-4,3.42e-4,3.42e-4]", "geome
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
-    import os
-    d = tmp_path_factory.mktemp("coupled")
-    cwd = os.getcwd()
-    os.chdir(d)
-    try:
-        case = load_case("gs094", TINY)
-        summary = run_case(case)
-    finally:
-        os.chdir(cwd)
-    out = d / "results" / "gs094"
-    with h5py.File(out / "history.h5") as f:
-        hist = {k: f[k][:] for k in f}
+    case, summary, out, hist = run_in(tmp_path_factory.mktemp("coupled"), "gs094", TINY)
     return case, summary, hist, out
 
 

@@ -16,10 +16,8 @@ import meshio
 import numpy as np
 import pytest
 
-from workflow.config import load_case
-from workflow.run import run_case
 
-from ..scenes import MAT, two_grains
+from ..scenes import MAT, run_in, two_grains
 
 ROOT = Path(__file__).resolve().parents[2]
 # in-process solvers (reference mechanics, scipy flow): a 40-grain coupled test to fracture in ~3 s
@@ -31,17 +29,8 @@ FIELDS = [0.005, 0.01]
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    d = tmp_path_factory.mktemp("series")
-    cwd = os.getcwd()
-    os.chdir(d)
-    try:
-        case = load_case("gs094", TINY + [f"output.fields_at_strains=[{FIELDS[0]},{FIELDS[1]}]"])
-        summary = run_case(case)
-    finally:
-        os.chdir(cwd)
-    out = d / "results" / "gs094"
-    with h5py.File(out / "history.h5") as f:
-        hist = {k: f[k][:] for k in f}
+    case, summary, out, hist = run_in(tmp_path_factory.mktemp("series"), "gs094",
+                                      TINY + [f"output.fields_at_strains=[{FIELDS[0]},{FIELDS[1]}]"])
     with h5py.File(out / "geometry.h5") as f:
         geo = {k: f[k][:] for k in ("network/triangles", "network/triangle_channel", "channels/half_width_m",
                                     "channels/facet", "facets/grains", "facets/polygon_offsets",

@@ -104,3 +104,22 @@ def test_one_generation_of_tears_without_the_held_pressure_cascade():
     one = apply_failure(g, p, h, np.zeros(4, bool), 3.2, 0.0, cascade=False)
     assert one.tolist() == [True, False, False, False]
     assert apply_failure(g, p, h, one, 3.2, 0.0, cascade=False).tolist() == [True, True, False, False]
+
+
+def test_first_tear_pressure_and_the_limit_generation(row):
+    # one cluster of four channels, channel 0 open to the air (x = 0 face): its threshold p_a - gamma/h,
+    # shifted by its deviation d from the cluster mean, is where the cluster pressure tears it first
+    from adapters.failure import FailureRule
+    rule = FailureRule(channel_graph(row, 4, ["x_min"]), 3.2, 0.0)
+    h = np.array([2e-6, 1e-6, 1e-6, 1e-6])
+    lab = np.zeros(4, dtype=np.int64)
+    d = np.array([-1e5, 0.0, 0.0, 0.0])
+    x_lim = rule.first_tear_pressure(h, np.zeros(4, bool), lab, 1, d)
+    assert x_lim == pytest.approx([-3.2 / 2e-6 + 1e5], rel=1e-12)
+    # just past it channel 0 tears, and only it (one generation; its neighbour is far from its threshold)
+    torn = rule.limit_generation(x_lim - 1.0, lab, np.array([True]), d, h, np.zeros(4, bool))
+    assert torn.tolist() == [True, False, False, False]
+    assert not rule.limit_generation(x_lim + 1.0, lab, np.array([True]), d, h, np.zeros(4, bool)).any()
+    assert not rule.limit_generation(x_lim - 1.0, lab, np.array([False]), d, h, np.zeros(4, bool)).any()
+    # no channel open to the air: no limit
+    assert rule.first_tear_pressure(h, np.zeros(4, bool), np.array([-1, 0, 0, 0]), 1, d)[0] == -np.inf
