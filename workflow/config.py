@@ -242,6 +242,9 @@ def _check_consistency(case: Case) -> None:
         what = "mechanics.solver = 'reference'" if mech["solver"] == "reference" else "coupling.scheme = 'monolithic'"
         raise CaseError(f"mechanics.grain_model = {mech['grain_model']!r}: {what} implements the lumped grain model "
                         f"only, allowed value is 'lumped'")
+    if case["flow"]["closed_channels"] == "film" and not case["flow"]["h_closed_fraction"] > 0:
+        raise CaseError(f"flow.h_closed_fraction = {case['flow']['h_closed_fraction']!r}: must be > 0 with "
+                        f"flow.closed_channels = 'film' (the film's conductance), or use 'dry'")
     size = case["flow"]["mesh_size"]
     if 0.0 < size < 0.05:
         raise CaseError(f"flow.mesh_size = {size!r}: allowed 0 (the centroid fan) or a number >= 0.05 and <= 4")
@@ -251,6 +254,9 @@ def _check_consistency(case: Case) -> None:
                         "speed of the cooling) and effects.flow = true")
     kind = case["scene"]["kind"]
     if kind == "feeding":
+        if case["flow"]["closed_channels"] != "dry":
+            raise CaseError(f"flow.closed_channels = {case['flow']['closed_channels']!r}: the feeding scene's channels "
+                            f"close by solidifying (their liquid has become solid), allowed value is 'dry'")
         bc = [case["flow"][f"bc_{f}"] for f in FACES]
         if bc.count("pressure") != 1 or bc.count("flux") != 0:
             raise CaseError("scene.kind = 'feeding': needs one face with flow.bc_* = 'pressure' (the fed face) and "

@@ -1,9 +1,10 @@
 """Liquid clusters: the interface unknowns of both coupling schemes.
 
-A cluster is a connected set of wet channels (the flow participant's wet rule: h = w/2 > h_closed, not
-torn) linked by triple lines (channels sharing a network edge). The mechanics is given one pressure per
-cluster, the area-weighted mean x_j = sum_{c in j} A_c p_c / sum_{c in j} A_c [Pa] (A_c the facet area);
-torn and closed channels belong to none (label -1) and carry p_a.
+A cluster is a connected set of wet channels (the flow participant's wet rule: every intact channel
+with ``flow.closed_channels = "film"``, so that clusters change only by tears; h = w/2 > h_closed and
+intact when "dry") linked by triple lines (channels sharing a network edge). The mechanics is given
+one pressure per cluster, the area-weighted mean x_j = sum_{c in j} A_c p_c / sum_{c in j} A_c [Pa]
+(A_c the facet area); torn channels (and, dry, closed ones) belong to none (label -1) and carry p_a.
 """
 from __future__ import annotations
 

@@ -2,8 +2,8 @@
 
 Interface data. Mechanics input: one liquid pressure per connected liquid cluster, x = (p_1..p_m) [Pa]
 (the paper: "the pressure gradient ... is negligible for the SDM calculations ... the liquid pressure
-is uniform"); a cluster is a connected set of intact wet channels (h > h_closed), linked by triple
-lines; torn and closed channels carry p_a. Flow input: the channel full widths w_c [m] and their rates
+is uniform"); a cluster is a connected set of wet channels (the flow participant's rule), linked by
+triple lines; torn channels (and, with the dry rule, closed ones) carry p_a. Flow input: the channel full widths w_c [m] and their rates
 wdot_c = (w_c - w_c,start) / dt [m/s]. The flow solve gives the full pressure field; its channel means
 are what the failure rule tests and what is written out.
 Why clusters and not every channel: the liquid is nearly incompressible (K_l = 45 GPa in micron

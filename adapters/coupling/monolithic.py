@@ -17,7 +17,8 @@ extra unknowns so that it stays sparse (E: the cluster of each channel):
   [ 0                   -MP           I   ] [dx]     [ 0 ]
   dR_f/dw_c over the wet triangles t of c: (h_t^2 / mu) (G_t p_t)_i + (1/(K_l dt)) (A_t/3)(p_i - p_old,i) + A_t / (3 dt)
 Sets: compressed contacts (gap < 0) are re-evaluated at every Newton iterate; the wet triangles
-(h > h_closed, not torn) are held fixed within a Newton solve and updated from its answer until they
+(the flow participant's rule of flow.closed_channels: the intact ones with the film, those with
+h > h_closed when dry) are held fixed within a Newton solve and updated from its answer until they
 settle (switching them inside Newton made the residual jump); nodes are held at p_a where no wet
 triangle touches them or their cluster has nothing fixing its pressure; crack-front nodes (shared by a
 torn and an intact triangle) found above p_a are held at p_a and released again when, at convergence,
@@ -168,16 +169,17 @@ class MonolithicLoop:
         return q, p, total, be
 
     def _passes(self, dt, torn, lab, m, w_start, q, p, q_start, t_end, L, passes: int = 8):
-        """The wet set (h > h_closed) is held fixed during a Newton solve and updated from its answer until
-        it no longer changes: switching it inside Newton makes the residual jump (nodes become held)."""
+        """The wet set (the flow participant's rule; with ``flow.closed_channels = "dry"`` h > h_closed) is held
+        fixed during a Newton solve and updated from its answer until it no longer changes: switching it
+        inside Newton makes the residual jump (nodes become held). With the film rule it is the intact set
+        and one pass suffices."""
         net = self.ms.network
-        tri_torn = torn[net.tri_channel]
-        self._wet = is_wet(0.5 * self.mech.width(q)[net.tri_channel], self.h_closed, tri_torn)
+        self._wet = self.flow.wet(self.mech.width(q), torn)[net.tri_channel]
         total = 0
         for _ in range(passes):
             q, p, its, be = self._newton(dt, torn, lab, m, w_start, q, p, q_start, t_end, L)
             total += its
-            wet = is_wet(0.5 * self.mech.width(q)[net.tri_channel], self.h_closed, tri_torn)
+            wet = self.flow.wet(self.mech.width(q), torn)[net.tri_channel]
             switching = int((wet != self._wet).sum())
             if switching == 0:
                 return q, p, total, be

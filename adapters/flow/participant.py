@@ -2,8 +2,16 @@
 
 It turns the channel full widths w_c [m], their rates wdot_c [m/s], the torn set and the increment dt
 [s] into the discrete problem of :mod:`adapters.flow.base` and its solution:
-    h_t = w_c / 2 on each triangle t of channel c, wet if h_t > h_closed and c is intact,
-    h_closed = flow.h_closed_fraction x the initial mean half-width,
+    h_t = w_c / 2 on each triangle t of channel c, h_closed = flow.h_closed_fraction x the initial
+    mean half-width, and the wet rule of ``flow.closed_channels``:
+      film (default): every intact channel is wet; one thinner than h_closed (squeezed by the grains,
+        down to contact at w = 0) keeps a liquid film: its conductance is that of h_closed,
+        k = 2 h_closed^3 / (3 mu), its volume change A_c wdot_c (the true width's) stays in the balance,
+        so the liquid of a closed box is conserved and the wet set changes only by tears;
+      dry: wet only if h_t > h_closed and intact; a thinner channel leaves the network and its liquid
+        the balance (the rule of the feeding scene, where channels close by solidifying); under load the
+        closed set chatters (a closing channel loses its suction and springs open, drawing liquid the
+        closing did not give back), a loss per increment that makes the answer depend on the increment;
     s_t = wdot_c,  inv_dt = 1/dt (0 without effects.compressibility: the steady problem),
     v*_t = v*_c and beta (only with the shrinkage component, effects.shrinkage: adapters/flow/shrinkage.py),
     box faces: flow.bc_<face> with flow.value_<face>; nodes no wet triangle anchors held at p_a;
@@ -48,6 +56,7 @@ class FlowParticipant:
         self.box = np.asarray(box, float)
         self.mu, self.K_l, self.p_a = material.mu_l, material.K_l, material.p_a
         self.h_closed = flow.h_closed_fraction * h_mean
+        self.film = flow.closed_channels == "film"
         self.bc_type = tuple(getattr(flow, f"bc_{f}") for f in FACES)
         self.bc_value = tuple(getattr(flow, f"value_{f}") for f in FACES)
         self.compressible = compressible
@@ -56,8 +65,17 @@ class FlowParticipant:
         self._assembly = None
 
     def wet(self, width: np.ndarray, torn: np.ndarray) -> np.ndarray:
-        """Per channel: carries liquid (h = w/2 above h_closed, not torn)."""
+        """Per channel: carries liquid (film: intact; dry: h = w/2 above h_closed and intact)."""
+        if self.film:
+            return ~np.asarray(torn, bool)
         return is_wet(0.5 * width, self.h_closed, torn)
+
+    def film_floor(self, h: np.ndarray, torn_tri: np.ndarray) -> np.ndarray:
+        """Per-triangle h of the flow problem: with the film rule an intact triangle thinner than h_closed is
+        raised just above it (the film's conductance and compressibility; its source keeps the true rate)."""
+        if not self.film:
+            return h
+        return np.where(torn_tri, h, np.maximum(h, self.h_closed * (1 + 1e-9) + 1e-300))
 
     def problem(self, h, source, p_old, inv_dt: float, torn=None, v_star=None, bc=None) -> FlowProblem:
         """The discrete problem for per-triangle h [m], source [m/s] and (shrinkage) v* [m/s], nodes no wet
@@ -75,7 +93,7 @@ class FlowParticipant:
         """The flow problem of an iterate: widths, their rates, the torn channels. ``wet`` (per triangle)
         imposes the wet set: h is raised just above h_closed where wet, set to 0 where not."""
         net = self.network
-        h = 0.5 * width[net.tri_channel]
+        h = self.film_floor(0.5 * width[net.tri_channel], torn[net.tri_channel])
         if wet is not None:
             h = np.where(wet, np.maximum(h, self.h_closed * (1 + 1e-9) + 1e-300), 0.0)
         v_star = None if self.shrinkage is None else self.shrinkage.v_star[net.tri_channel]

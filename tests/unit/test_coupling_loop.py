@@ -187,10 +187,13 @@ def test_a_jump_in_the_response_is_pinned_by_the_bracket_not_repeated():
     assert len(set(seen)) == len(seen)
 
 
-def test_channels_that_open_during_an_increment_join_their_cluster(tiny):
-    # a channel closed at the start of the increment and wet at its end is connected to a cluster: it takes
+def test_channels_that_open_during_an_increment_join_their_cluster():
+    # with flow.closed_channels = "dry" (with the film no intact channel is ever outside its cluster): a
+    # channel closed at the start of the increment and wet at its end is connected to a cluster: it takes
     # that cluster's label (and so its pressure correction); a pocket with no labelled channel stays -1
-    case, ms = tiny
+    case = load_case("gs094", ["geometry.n_grains=20", "geometry.box=[2.7e-4,2.7e-4,2.7e-4]", "effects.failure=false",
+                               "flow.closed_channels=dry"])
+    ms = solidify(case)
     with make_flow_solver("scipy", ms.network, case["geometry"]["box"], "direct") as flow:
         loop = partitioned(case, ms, MockMechanics(2 * ms.channels.half_width), flow)
     w = 2 * ms.channels.half_width.copy()
