@@ -10,11 +10,13 @@ single-threaded worker processes on 127.0.0.1 by default, or the scheduler at ``
 runs over the seeds are aggregated per output y of ``sweep.outputs`` (a figure of summary.json) as
 
     n        = number of runs of the point that finished (status ok)
+    n_peak_at_end = of those, the runs whose largest stress is their last increment's (strain_at_sigma_max =
+               final_strain: the stress still rising when the test ended, sigma_max only a lower bound)
     y_mean   = (1/m) sum_i y_i                        over the m ok runs that report y
     y_std    = sqrt( sum_i (y_i - y_mean)^2 / (m-1) )  sample standard deviation (NaN for m < 2)
 
 in the units of summary.json (Pa, strain [-]). Written under ``results/<case>/sweep/``: ``sweep.csv``
-(one row per point: swept values except the seed, n, n_failed, <y>_mean, <y>_std), ``points.csv`` (one
+(one row per point: swept values except the seed, n, n_failed, n_peak_at_end, <y>_mean, <y>_std), ``points.csv`` (one
 row per run: values, status, attempts, reason of a failure, wall times, outputs), ``sweep.h5`` (per run a
 group with the values, status, outputs and the run's whole history.h5), ``sweep.json`` (timings),
 ``sweep.log`` (a line per finished run) and the figure of ``sweep.figure`` (fig8.png, fig4.png).
@@ -392,6 +394,12 @@ def _number(v):
     return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
 
 
+def _peak_at_end(summary: dict) -> bool:
+    """The run's largest stress is its last increment's (no peak before the test ended)."""
+    at, end = _number(summary.get("strain_at_sigma_max")), _number(summary.get("final_strain"))
+    return at is not None and end is not None and at >= end - 1e-12
+
+
 def aggregate(p: Plan) -> list[dict]:
     keys = [k for k in p.spec if k != SEED_KEY]
     groups: dict = {}
@@ -402,6 +410,8 @@ def aggregate(p: Plan) -> list[dict]:
         row = {k: members[0].values[k] for k in keys}
         ok = [r for r in members if r.status in ("ok", "skipped")]
         row["n"], row["n_failed"] = len(ok), sum(r.status == "failed" for r in members)
+        # runs whose stress was still at its maximum at the end of the test: sigma_max is then a lower bound
+        row["n_peak_at_end"] = sum(1 for r in ok if _peak_at_end(r.summary))
         for y in p.case["sweep"]["outputs"]:
             vals = [v for v in (_number(r.summary.get(y)) for r in ok) if v is not None]
             m = sum(vals) / len(vals) if vals else float("nan")
@@ -485,10 +495,11 @@ def _fig8(p: Plan, rows: list[dict]) -> None:
                     yerr=[0.0 if math.isnan(r["sigma_max_Pa_std"]) else r["sigma_max_Pa_std"] / 1e6 for r in rs],
                     fmt="o-", capsize=3, label=(lab + "; " if lab else "") +
                     f"{p.case['geometry']['n_grains']} grains, mean +- std over {seeds} seeds "
-                    f"(n/runs)")
+                    f"(n/runs; rising: sigma_max is a lower bound)")
         for r in rs:                      # runs that finished / runs of the point (failed ones: points.csv)
             if r["n"]:
-                ax.annotate(f"{r['n']}/{r['n'] + r['n_failed']}", (r[x], r["sigma_max_Pa_mean"] / 1e6),
+                rising = f", {r['n_peak_at_end']} rising at the end" if r["n_peak_at_end"] else ""
+                ax.annotate(f"{r['n']}/{r['n'] + r['n_failed']}{rising}", (r[x], r["sigma_max_Pa_mean"] / 1e6),
                             fontsize=7, textcoords="offset points", xytext=(5, -10))
         lost = [r[x] for r in rs if not r["n"]]
         if lost:
