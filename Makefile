@@ -8,6 +8,9 @@
 #   make fig4                                     Fig. 4: K Ss^2 against gs with Carman-Kozeny
 #   make fig8                                     Fig. 8: sigma_max against gs (coupled runs, minutes)
 #   make compare CASE=gs094                       partitioned against the monolithic reference -> results/<CASE>/compare/
+#   make accuracy CASE=gs094 [SET=...] [KNOBS="key ..."] [WORKERS=n]
+#                                                 each knob of accuracy.knobs alone, errors and Pareto figures -> results/<CASE>/accuracy/
+#   PRESET=quick|paper|reference                  with case, check, sweep, compare, accuracy: cases/presets/<PRESET>.toml over the case
 #   make mutate                                   mutation testing of the physics modules -> results/mutate/ (not CI)
 SHELL := /bin/bash
 PYTHON ?= python3
@@ -19,10 +22,14 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 CASE ?= smoke
 SET ?=
 OVER ?=
-SWEEP_SET = $(strip $(SET) $(if $(strip $(WORKERS)),sweep.workers=$(WORKERS)) $(if $(strip $(SCHEDULER)),sweep.scheduler=\"$(SCHEDULER)\"))
+PRESET ?=
+KNOBS ?=
+# PRESET=name is scene.preset=name, validated with the case (cases/presets/<name>.toml)
+SET_P = $(strip $(SET) $(if $(strip $(PRESET)),scene.preset=$(PRESET)))
+SWEEP_SET = $(strip $(SET_P) $(if $(strip $(WORKERS)),sweep.workers=$(WORKERS)) $(if $(strip $(SCHEDULER)),sweep.scheduler=\"$(SCHEDULER)\"))
 RESUME ?=
 
-.PHONY: setup system venv case check test test-slow bench sweep fig4 fig8 compare mutate clean
+.PHONY: setup system venv case check test test-slow bench sweep fig4 fig8 compare accuracy mutate clean
 
 setup: system venv
 
@@ -42,10 +49,10 @@ $(VENV)/.installed: pyproject.toml
 venv: $(VENV)/.installed
 
 case: setup
-	$(PY) -m workflow run $(CASE) $(if $(strip $(SET)),--set $(SET)) $(if $(filter 1,$(RESUME)),--resume)
+	$(PY) -m workflow run $(CASE) $(if $(SET_P),--set $(SET_P)) $(if $(filter 1,$(RESUME)),--resume)
 
 check: venv
-	$(PY) -m workflow check $(CASE) $(if $(strip $(SET)),--set $(SET))
+	$(PY) -m workflow check $(CASE) $(if $(SET_P),--set $(SET_P))
 
 test: setup
 	$(PY) -m pytest -q
@@ -63,7 +70,10 @@ fig4 fig8: setup
 	$(PY) -m workflow sweep $@ $(if $(strip $(OVER)),--over $(OVER)) $(if $(SWEEP_SET),--set $(SWEEP_SET))
 
 compare: setup
-	$(PY) -m workflow compare $(CASE) $(if $(strip $(SET)),--set $(SET))
+	$(PY) -m workflow compare $(CASE) $(if $(SET_P),--set $(SET_P))
+
+accuracy: setup
+	$(PY) -m workflow accuracy $(CASE) $(if $(SWEEP_SET),--set $(SWEEP_SET)) $(if $(strip $(KNOBS)),--knobs $(KNOBS))
 
 $(VENV)/.mutate: pyproject.toml | $(VENV)/.installed
 	$(PY) -m pip install -q -e '.[test,mutate]'

@@ -1,4 +1,4 @@
-"""The command line: ``python -m workflow run|check|sweep|fig4|fig8|compare`` (the Makefile's targets).
+"""The command line: ``python -m workflow run|check|sweep|fig4|fig8|compare|accuracy`` (the Makefile's targets).
 
 Exit codes: 0 done, 1 a run that failed (its summary.json and run.log say why), 2 a case that cannot
 run (one line on stderr naming the key), 128 + the signal for an interrupted run.
@@ -37,7 +37,15 @@ def main(argv: list[str] | None = None) -> int:
     cmp_ = sub.add_parser("compare", help="run a coupled case partitioned and monolithic -> results/<CASE>/compare/")
     cmp_.add_argument("case")
     cmp_.add_argument("--set", dest="overrides", nargs="*", default=[])
+    acc = sub.add_parser("accuracy", help="each knob of accuracy.knobs varied alone, errors against the reference and "
+                                          "Pareto figures -> results/<CASE>/accuracy/ (docs/accuracy.md)")
+    acc.add_argument("case")
+    acc.add_argument("--set", dest="overrides", nargs="*", default=[])
+    acc.add_argument("--knobs", nargs="*", default=[], metavar="KEY", help="the knobs to run (accuracy.only), by case key")
     args = ap.parse_args(argv)
+    if args.cmd == "accuracy":
+        from .accuracy import main as accuracy
+        return accuracy(args.case, args.overrides, args.knobs)
     if args.cmd == "sweep":
         from .sweep import main as sweep
         return sweep(args.case, " ".join(args.over), args.overrides)

@@ -7,6 +7,11 @@ bounds raises :class:`CaseError` whose message names the key, the value and what
 Nothing is clamped. ``case.settings`` holds the same values as typed, frozen objects, one per section
 (``case.settings.flow.h_closed_fraction``; lists become tuples); adapters receive those sections,
 never the case itself.
+
+Presets: ``scene.preset = "<name>"`` (``PRESET=<name>`` in make) lays ``cases/presets/<name>.toml``, plain
+values of the numerical sections only (PRESET_SECTIONS), over the case file and under the overrides:
+defaults < case file < preset < ``key=value``. The name must be a file there; the resolved values (not
+the name) make the case (case_hash).
 """
 from __future__ import annotations
 
@@ -23,6 +28,10 @@ from adapters.network import FACES
 
 CASES_DIR = Path(__file__).resolve().parent.parent / "cases"
 DEFAULTS_FILE = CASES_DIR / "defaults.toml"
+PRESETS_DIR = CASES_DIR / "presets"
+# a preset trades accuracy for time: it may set the numerical settings, never the scene, the material,
+# the microstructure or where and how results are written
+PRESET_SECTIONS = ("mechanics", "coupling", "flow", "watchdog")
 _SPEC_KEYS = {"default", "unit", "doc", "min", "max", "gt", "lt", "choices", "len"}
 
 
@@ -207,6 +216,13 @@ def build_case(values: dict, overrides: list[str] | tuple = (), name: str = "cas
             raise CaseError(f"override {key!r}: expected section.key, sections are {', '.join(schema)}")
         section, field = key.split(".", 1)
         layers.append({section: {field: value}})
+    preset = None
+    for layer in layers:                          # the last layer that names a preset decides
+        scene = layer.get("scene")
+        if isinstance(scene, dict) and "preset" in scene:
+            preset = scene["preset"]
+    if preset:
+        layers.insert(1, load_preset(preset))
     for layer in layers:
         for section, fields in layer.items():
             if section not in schema:
@@ -276,6 +292,29 @@ def _check_consistency(case: Case) -> None:
 
 
 
+def presets() -> list[str]:
+    """The preset names: the stems of cases/presets/*.toml."""
+    return sorted(p.stem for p in PRESETS_DIR.glob("*.toml"))
+
+
+def load_preset(name: Any) -> dict:
+    """The values of cases/presets/<name>.toml; CaseError (one line) for an unknown name or a preset that
+    sets anything outside PRESET_SECTIONS. Keys and values are validated with the case they join."""
+    if not isinstance(name, str) or name not in presets():
+        raise CaseError(f"scene.preset = {name!r}: allowed values are {', '.join(map(repr, presets()))} "
+                        f"(the files in cases/presets/), or '' for none")
+    path = PRESETS_DIR / f"{name}.toml"
+    try:
+        values = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise CaseError(f"cases/presets/{path.name}: not valid TOML ({exc})") from None
+    for section in values:
+        if section not in PRESET_SECTIONS:
+            raise CaseError(f"cases/presets/{path.name}: sets [{section}]; a preset holds numerical settings only, "
+                            f"allowed sections are {', '.join(PRESET_SECTIONS)}")
+    return values
+
+
 def load_case(name_or_path: str | Path, overrides: list[str] | tuple = ()) -> Case:
     from .rundir import check_name
     path = Path(name_or_path)
@@ -301,10 +340,12 @@ def load_case(name_or_path: str | Path, overrides: list[str] | tuple = ()) -> Ca
 
 def case_hash(case: Case) -> str:
     """Identity of a resolved case: sha256 (16 hex digits) of its name and every value, less the [sweep]
-    table and output.directory, which say how and where a run is made, not what it computes."""
+    and [accuracy] tables and output.directory, which say how and where a run is made, not what it
+    computes, and less scene.preset, whose values are already among the resolved ones."""
     import hashlib
     import json
-    data = {s: v for s, v in case.items() if s != "sweep"}
+    data = {s: v for s, v in case.items() if s not in ("sweep", "accuracy")}
     data["output"] = {k: v for k, v in data["output"].items() if k != "directory"}
+    data["scene"] = {k: v for k, v in data["scene"].items() if k != "preset"}
     text = json.dumps({"name": case.name, "case": data}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]

@@ -279,21 +279,47 @@ def _fmt_outputs(summary: dict, outputs) -> str:
 def run_sweep(case_ref: str, over: str = "", overrides=(), on_event=None) -> dict:
     """Plan, run what is not finished, aggregate. ``on_event(client)`` is called after each finished
     run while the cluster is up (tests watch the sockets with it). Returns sweep.json's content."""
-    from distributed import as_completed
-    from tqdm import tqdm
     t0 = time.perf_counter()
     p = plan(case_ref, over, overrides)
-    sw = p.case["sweep"]
     p.root.mkdir(parents=True, exist_ok=True)
     log = open(p.root / "sweep.log", "a")
+    say = _sayer(log)
+    say(f"sweep {p.case.name}: {len(p.runs)} runs over " + ", ".join(f"{k} ({len(v)})" for k, v in p.spec.items()))
+    out = execute(p, say, on_event)
+    sw = p.case["sweep"]
+    rows = aggregate(p)
+    write_tables(p, rows)
+    write_h5(p)
+    if sw["figure"] != "none":
+        FIGURES[sw["figure"]](p, rows)
+    out["wall_s"] = time.perf_counter() - t0
+    write_json(p.root / "sweep.json", out)
+    say(f"sweep {p.case.name}: {out['ran']} run, {out['skipped']} skipped, {out['failed']} failed; "
+        f"{out['wall_s']:.1f} s; wrote {p.root}/sweep.csv, points.csv, sweep.h5")
+    log.close()
+    return out
+
+
+def _sayer(log):
+    from tqdm import tqdm
 
     def say(text):
         line = f"[{time.strftime('%H:%M:%S')}] {text}"
         log.write(line + "\n")
         log.flush()
         tqdm.write(line, file=sys.stderr)
+    return say
 
-    say(f"sweep {p.case.name}: {len(p.runs)} runs over " + ", ".join(f"{k} ({len(v)})" for k, v in p.spec.items()))
+
+def execute(p: Plan, say, on_event=None) -> dict:
+    """The engine: run the plan's runs that are not finished (nor given up earlier) as Dask tasks, each
+    a normal run in its own directory, retrying a failed one ``sweep.retries`` times; sets each Run's
+    status, summary and times. ``say(line)`` logs. Returns the timings and counts of sweep.json (less
+    the total wall time). Used by make sweep and by make accuracy (workflow/accuracy.py)."""
+    from distributed import as_completed
+    from tqdm import tqdm
+    t0 = time.perf_counter()
+    sw = p.case["sweep"]
     todo = []
     for r in p.runs:
         s = finished_earlier(r)
@@ -369,22 +395,12 @@ def run_sweep(case_ref: str, over: str = "", overrides=(), on_event=None) -> dic
             client.close()
             if cluster is not None:
                 cluster.close()
-    rows = aggregate(p)
-    write_tables(p, rows)
-    write_h5(p)
-    if sw["figure"] != "none":
-        FIGURES[sw["figure"]](p, rows)
-    out = {"case": p.case.name, "runs": len(p.runs), "ran": len(todo), "skipped": len(p.runs) - len(todo),
-           "ok": sum(r.status in ("ok", "skipped") for r in p.runs), "failed": sum(r.status == "failed" for r in p.runs),
-           "workers": n_workers, "scheduler": sw["scheduler"] or "LocalCluster 127.0.0.1",
-           "cluster_start_s": t_cluster, "runs_wall_s": t_runs, "wall_s": time.perf_counter() - t0,
-           "task_s_sum": sum(r.task_s for r in todo if math.isfinite(r.task_s)),
-           "run_wall_s_sum": sum(r.summary.get("wall_s", 0.0) for r in todo if r.summary)}
-    write_json(p.root / "sweep.json", out)
-    say(f"sweep {p.case.name}: {out['ran']} run, {out['skipped']} skipped, {out['failed']} failed; "
-        f"{out['wall_s']:.1f} s; wrote {p.root}/sweep.csv, points.csv, sweep.h5")
-    log.close()
-    return out
+    return {"case": p.case.name, "runs": len(p.runs), "ran": len(todo), "skipped": len(p.runs) - len(todo),
+            "ok": sum(r.status in ("ok", "skipped") for r in p.runs), "failed": sum(r.status == "failed" for r in p.runs),
+            "workers": n_workers, "scheduler": sw["scheduler"] or "LocalCluster 127.0.0.1",
+            "cluster_start_s": t_cluster, "runs_wall_s": t_runs, "wall_s": time.perf_counter() - t0,
+            "task_s_sum": sum(r.task_s for r in todo if math.isfinite(r.task_s)),
+            "run_wall_s_sum": sum(r.summary.get("wall_s", 0.0) for r in todo if r.summary)}
 
 
 # ---------------------------------------------------------------------------------------------- tables

@@ -35,7 +35,8 @@ def test_the_run_does_not_import_the_commands_that_run_it():
     # compare, sweep and the figures run cases (workflow.run); the command line (workflow.cli) starts them all
     for name in ("run", "modules", "config"):
         found = imports(ROOT / "workflow" / f"{name}.py")
-        for cmd in ("workflow.compare", "workflow.sweep", "workflow.fig4", "workflow.fig8", "workflow.cli"):
+        for cmd in ("workflow.compare", "workflow.sweep", "workflow.fig4", "workflow.fig8", "workflow.cli",
+                    "workflow.accuracy"):
             assert cmd not in found, f"workflow/{name}.py imports {cmd}"
 
 
