@@ -55,3 +55,11 @@ def test_the_box_faces_are_named_once():
                 if isinstance(node, ast.Tuple) and tuple(getattr(e, "value", None) for e in node.elts) == faces:
                     where.append(str(path.relative_to(ROOT)))
     assert where == ["adapters/network.py"]
+
+
+def test_the_accuracy_study_runs_cases_only_through_the_sweep_engine():
+    # workflow/accuracy.py may touch workflow.sweep (its engine) and files in results/: no run in-process
+    found = imports(ROOT / "workflow" / "accuracy.py")
+    bad = sorted(m for m in found if m.startswith(("adapters", "workflow.run", "workflow.scenes", "workflow.modules",
+                                                    "workflow.compare")))
+    assert not bad and "workflow.sweep" in found, bad
