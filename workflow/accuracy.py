@@ -21,7 +21,8 @@ knob's finest (last) value. Errors of a knob value against its reference R, from
                                      first increment with a torn channel; empty when either never tore]
     p_mean_rms_error_Pa            = sqrt(mean_k (p(eps_k) - p_R(eps_k))^2)            over the reference's
                                      strains eps_k up to the last strain both reached, p the mean liquid
-                                     pressure of the intact channels interpolated linearly in strain [Pa];
+                                     pressure of the intact channels interpolated linearly in strain [Pa]
+                                     (strains where either has no intact channel are left out, with a note);
     p_mean_rms_rel_error           = p_mean_rms_error_Pa / sqrt(mean_k p_R(eps_k)^2)     [-]
     torn_overlap                   = |T & T_R| / |T | T_R| of the torn channel sets at the last strain
                                      both runs reached (overlap_strain), the last increment of each at or
@@ -228,6 +229,11 @@ def errors(hs: list, hr: list, increment: float) -> dict:
     if len(grid):
         p = np.mean([np.interp(grid, h["strain"], h["p_mean"]) for h in hs], axis=0)
         p_r = np.mean([np.interp(grid, h["strain"], h["p_mean"]) for h in hr], axis=0)
+        defined = np.isfinite(p) & np.isfinite(p_r)       # the mean over intact channels: none once all are torn
+        if not defined.all():
+            notes.append(f"mean pressure undefined (no intact channel) at {int((~defined).sum())} of {len(grid)} strains")
+        grid, p, p_r = grid[defined], p[defined], p_r[defined]
+    if len(grid):
         rms, rms_r = float(np.sqrt(np.mean((p - p_r) ** 2))), float(np.sqrt(np.mean(p_r ** 2)))
         out["p_mean_rms_error_Pa"] = rms
         out["p_mean_rms_rel_error"] = rms / rms_r if rms_r > 0 else None

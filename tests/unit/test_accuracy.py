@@ -49,6 +49,10 @@ def test_errors_of_a_history_against_its_reference():
     assert e["torn_overlap"] == pytest.approx(0.0) and e["overlap_strain"] == pytest.approx(3e-3)
     same = errors([ref], [ref], increment=1e-3)
     assert same["sigma_max_rel_error"] == 0 and same["torn_overlap"] == 1.0 and same["p_mean_rms_error_Pa"] == 0
+    # every channel torn at the end: no mean pressure there; the other strains still count
+    gone = _hist([1e-3, 2e-3, 3e-3], [1.0, 2.2, 2.0], [-1.0, -2.0, np.nan], [[0, 0, 0], [0, 1, 0], [1, 1, 1]])
+    e = errors([gone], [ref], increment=1e-3)
+    assert e["p_mean_rms_error_Pa"] == 0 and "1 of 3 strains" in e["note"]
     untorn = _hist([1e-3, 2e-3], [1.0, 2.0], [-1.0, -2.0], [[0, 0, 0], [0, 0, 0]])
     e = errors([untorn], [ref], increment=1e-3)
     assert e["crack_initiation_error_increments"] is None and "no tear in the run" in e["note"]
