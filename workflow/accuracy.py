@@ -128,7 +128,10 @@ def plan_study(case_ref: str, overrides=()) -> Study:
                             f"accuracy.seeds instead")
     root = result_dir(base) / "accuracy"
     registry: dict[str, Run] = {}
+    names: set = set()
     base_hash = case_hash(base)
+    short = [k.split(".", 1)[1] for k in chosen]
+    tags = {k: s if short.count(s) == 1 else k.replace(".", "-") for s, k in zip(short, chosen)}
 
     def run_of(name: str, extra: list) -> Run:
         ov = overrides + extra
@@ -136,6 +139,9 @@ def plan_study(case_ref: str, overrides=()) -> Study:
         h = case_hash(case)
         name = "base" if h == base_hash else name           # the case as it is, whichever knob asks for it
         if h not in registry:
+            if name in names:
+                raise CaseError(f"accuracy.knobs: two runs would share the directory {name!r}; use distinct values")
+            names.add(name)
             registry[h] = Run(name, dict(parse_override(e) for e in extra), ov, root / name, h, case_name=case.name)
         return registry[h]
 
@@ -143,7 +149,7 @@ def plan_study(case_ref: str, overrides=()) -> Study:
     n0, box0 = base["geometry"]["n_grains"], base["geometry"]["box"]
     points = []
     for key in chosen:
-        tag = key.split(".", 1)[1]
+        tag = tags[key]
         seeds = list(acc["seeds"]) if key in acc["seeded"] else [None]
         if not seeds:
             raise CaseError(f"accuracy.seeds = []: the seeded knob {key} needs a seed at least")
