@@ -29,7 +29,8 @@ knob's finest (last) value. Errors of a knob value against its reference R, from
                                      before it; only between runs of the same microstructure (no seeds).
 
 Written in ``results/<case>/accuracy/``: accuracy.csv (one row per knob value, with wall_s the mean run
-wall time [s] and the reference's wall time), pareto.png (sigma_max_rel_error against wall_s, log-log, one
+wall time [s], the reference's wall time, and the work of a run as summary.json counts it: increments,
+coupling_iterations_mean per increment, halvings; means over seeds), pareto.png (sigma_max_rel_error against wall_s, log-log, one
 series per knob, the Pareto front of all knob values drawn), pareto_crack.png (the same for the
 crack-initiation error, symlog below one increment), accuracy.json (timings, the sweep engine's counts),
 accuracy.log, and each run's usual folder. A run that fails is a row with status failed and its reason.
@@ -52,7 +53,8 @@ from .sweep import SEED_KEY, Plan, Run, _label, _sayer, execute, parse_over, tom
 
 MONOLITHIC = "coupling.scheme=monolithic"
 GRAINS_KEY = "geometry.n_grains"
-FIELDS = ["knob", "value", "reference", "status", "n_runs", "n_ok", "wall_s", "reference_wall_s",
+COST = ("increments", "coupling_iterations_mean", "halvings")    # summary.json figures of a run's work, machine-independent
+FIELDS = ["knob", "value", "reference", "status", "n_runs", "n_ok", "wall_s", "reference_wall_s", *COST,
           "sigma_max_Pa", "sigma_max_std_Pa", "sigma_max_rel_error", "strain_at_sigma_max",
           "strain_at_sigma_max_rel_error", "crack_initiation_strain", "crack_initiation_error_increments",
           "p_mean_rms_error_Pa", "p_mean_rms_rel_error", "torn_overlap", "overlap_strain", "final_strain",
@@ -279,6 +281,9 @@ def rows_of(study: Study) -> list[dict]:
                     "reference_wall_s": float(np.mean(ref_walls)) if ref_walls else None,
                     "end": "; ".join(sorted({str(r.summary.get("end")) for r in ok})) or None,
                     "runs": ";".join(r.name for r in pt.runs), "note": ""})
+        for k in COST:
+            vals = [r.summary[k] for r in ok if _finite(r.summary.get(k))]
+            row[k] = float(np.mean(vals)) if vals else None
         if len(ok) < len(pt.runs):
             row["status"] = "failed"
             row["note"] = "; ".join(f"{r.name}: {r.reason[:200]}" for r in pt.runs if r.status == "failed")

@@ -149,6 +149,7 @@ def test_accuracy_driver_on_the_tiny_scene(tmp_path):
                   "p_mean_rms_error_Pa", "p_mean_rms_rel_error", "torn_overlap"):
             v = float(r[k])
             assert math.isfinite(v) and v >= 0, (r["knob"], r["value"], k, v)
+        assert float(r["increments"]) == pytest.approx(0.022 / (1e-3 if r["value"] == "0.001" else 2e-3), abs=0.5)
         if r["status"] == "reference":
             assert float(r["sigma_max_rel_error"]) == 0 and float(r["torn_overlap"]) == 1
     assert float(rows[0]["sigma_max_rel_error"]) > 0          # half the increment moves the peak
