@@ -242,6 +242,14 @@ def _check_consistency(case: Case) -> None:
         what = "mechanics.solver = 'reference'" if mech["solver"] == "reference" else "coupling.scheme = 'monolithic'"
         raise CaseError(f"mechanics.grain_model = {mech['grain_model']!r}: {what} implements the lumped grain model "
                         f"only, allowed value is 'lumped'")
+    if mech["stepping"] == "equilibrium":
+        if mech["grain_model"] != "lumped":
+            raise CaseError(f"mechanics.stepping = 'equilibrium': implemented and measured for the lumped grain model "
+                            f"only (mechanics.grain_model = {mech['grain_model']!r}), allowed value is 'fixed'")
+        if mech["settle_steps"] < mech["equilibrium_check_steps"]:
+            raise CaseError(f"mechanics.settle_steps = {mech['settle_steps']!r}: equilibrium stepping steps on after the "
+                            f"ramp for at most settle_steps, allowed >= mechanics.equilibrium_check_steps = "
+                            f"{mech['equilibrium_check_steps']!r}")
     size = case["flow"]["mesh_size"]
     if 0.0 < size < 0.05:
         raise CaseError(f"flow.mesh_size = {size!r}: allowed 0 (the centroid fan) or a number >= 0.05 and <= 4")

@@ -17,6 +17,14 @@ Discrete model (docs/deformation.md gives the equations in full):
   * Ludwik relaxation of a compressed contact over an increment dt (n = 0):
     d(delta_e)/dt = -d (k_n delta_e / (A k_s))^(1/m), integrated exactly, delta_vp += the relaxed part.
 - supports: blocked degrees of freedom per grain (rollers), imposed velocities on the pulled grains.
+- stepping of an increment dt (mechanics.stepping): fixed = n DEM steps of dt/n with the supports moving
+  (then, if it ends moving, a settle with the supports held); equilibrium = one predictor step moving
+  every degree of freedom by its increment (supports v_imp dt, free grains the last increment's mean
+  velocity x dt), then Cundall-damped steps with the supports held until the unbalanced force ratio
+    r = mean_{i free} (|F_i,free| + |T_i,free| / l_i) / mean_{c loaded} (|F_n,c| + |F_s,c|)   [-]
+  (F_i, T_i the total force [N] and moment about the nucleus [N m] on grain i without the components a
+  support carries, l_i its longest centre line [m]) is <= equilibrium_tol and the non-affine kinetic
+  energy <= half of ke_ratio_max of the elastic energy; no physical time passes in the hold.
 Commands: setup, advance, save/restore (in memory, within an increment), dump/load (a checkpoint file:
 Omega.save/load of the scene plus the server's torn set and clock), quit.
 """
@@ -129,6 +137,8 @@ class Scene:
         r_eq = (3 * vol / (4 * np.pi)) ** (1 / 3)
         self.inertia = 0.4 * self.mass * r_eq ** 2 * 4.0   # rotational stiffness ~ k r^2 (x4 margin)
         self.blocked = blocked.astype(bool)
+        self.rot_free = ~blocked_rot.astype(bool)
+        self.lever = np.maximum(reach, 1e-12)
         self.vimp = vimp
         for i, cid in enumerate(self.clump):
             st = O.bodies[cid].state
@@ -137,7 +147,7 @@ class Scene:
             st.blockedDOFs = "".join(ch for ch, bl in zip("xyz", self.blocked[i]) if bl) + \
                 "".join(ch for ch, bl in zip("XYZ", blocked_rot[i]) if bl)
             st.vel = Vector3(*[float(v) if bl else 0.0 for v, bl in zip(vimp[i], self.blocked[i])])
-        O.dt = float(dt)
+        O.dt = self.dt0 = float(dt)
         # start every free degree of freedom on the affine velocity field of the loading, so that the
         # quasi-static run has no start-up transient (the supports impose the same field)
         aff = self.affine_velocity(pos)
@@ -221,7 +231,7 @@ class Scene:
         for i, cid in enumerate(self.clump):
             O.forces.setPermF(cid, V3(*F[i]))
             O.forces.setPermT(cid, V3(*T[i]))
-        self.permF = F
+        self.permF, self.permT = F, T
 
     def kinetic(self):
         """Non-affine kinetic energy: velocities minus the least-squares affine field v0 + G x [J].
@@ -260,28 +270,159 @@ class Scene:
                 e += 0.5 * fs * fs / self.ks[c]
         return e
 
-    def advance(self, p_rel, torn, n_steps, relax_dt, n_samples, dt_step=0.0, settle_max=0, ke_tol=0.0):
+    def advance(self, p_rel, torn, n_steps, relax_dt, n_samples, dt_step=0.0, settle_max=0, ke_tol=0.0,
+                eq_tol=0.0, eq_every=0):
+        """One increment of ``n_steps`` x ``dt_step`` of time under the pressures ``p_rel``, then Ludwik
+        relaxation over ``relax_dt``:
+        - fixed stepping (``eq_tol`` = 0): ``n_steps`` DEM steps with the supports moving at their imposed
+          velocities; if the state ends with kinetic/elastic above ``ke_tol``, at most ``settle_max`` steps
+          with the supports held (:meth:`settle`);
+        - equilibrium stepping (``eq_tol`` > 0): one predictor step moves every degree of freedom by its
+          predicted increment (:meth:`predict`), then the supports are held and Cundall-damped steps go on
+          until the unbalanced force ratio (:meth:`unbalanced`) is at most ``eq_tol`` and kinetic/elastic
+          at most ``ke_tol``, checked every ``eq_every`` steps, at most ``settle_max`` steps (:meth:`hold`).
+        Returns what :meth:`observe` returns, misc extended by (settle or hold steps, unbalanced force
+        ratio of the end state, DEM steps taken)."""
         O = self.O
         if dt_step > 0:
             O.dt = float(dt_step)      # a shortened increment keeps its step count (masses stay as set up)
         self.apply_pressure(p_rel, torn.astype(bool))
         n_steps = int(n_steps)
+        dt_inc = n_steps * O.dt
         ke_max = 0.0
-        every = max(1, n_steps // max(1, int(n_samples)))
-        for s in range(n_steps):
-            O.step()
-            if (s + 1) % every == 0:
-                ke_max = max(ke_max, self.kinetic())
-        self.time += n_steps * O.dt
-        ke_end = self.kinetic()
-        settled = 0
-        if settle_max > 0 and ke_end > ke_tol * self.elastic():
-            ke_end, settled = self.settle(int(settle_max), ke_tol)
+        if eq_tol > 0:
+            self.predict(dt_inc)
+            self.time += dt_inc
+            ke_end, settled, ke_max = self.hold(int(settle_max), float(eq_tol), ke_tol, max(1, int(eq_every)))
+            taken = 1 + settled
+        else:
+            every = max(1, n_steps // max(1, int(n_samples)))
+            for s in range(n_steps):
+                O.step()
+                if (s + 1) % every == 0:
+                    ke_max = max(ke_max, self.kinetic())
+            self.time += dt_inc
+            ke_end = self.kinetic()
+            settled = 0
+            if settle_max > 0 and ke_end > ke_tol * self.elastic():
+                ke_end, settled = self.settle(int(settle_max), ke_tol)
+            taken = n_steps + settled
+        unbalanced = self.unbalanced()
         if relax_dt > 0:
             self.relax(relax_dt)
         out = self.observe(ke_max, ke_end)
-        out[6] = np.append(out[6], settled)
+        out[6] = np.append(out[6], [settled, unbalanced, taken])
         return out
+
+    def free_mask(self):
+        """(N, 3) bool: the translational degrees of freedom no support holds."""
+        return ~self.blocked
+
+    def unbalanced(self):
+        """Unbalanced force ratio of the state, YADE's measure (utils.unbalancedForce) restricted to what
+        the supports leave free: the mean over grains with a free degree of freedom of
+        |F_i,free| + |T_i,free| / l_i (total force and moment about the nucleus of contact, shear and
+        pressure forces, with the components a support carries removed; l_i the grain's longest centre
+        line) over the mean |F_n + F_s| of the channels carrying a contact or shear force [-]. 0 is
+        static equilibrium. YADE's own function counts the support reactions of blocked components as
+        unbalanced, hence this one (one pass over the bodies and interactions, ~1 ms at 100 grains)."""
+        O = self.O
+        f = O.forces
+        F = np.array([tuple(f.f(a) + f.f(b)) for a, b in zip(self.mem_n, self.mem_s)]) + self.permF
+        T = np.array([tuple(f.t(a) + f.t(b)) for a, b in zip(self.mem_n, self.mem_s)]) + self.permT
+        free = self.free_mask()
+        rot_free = self.rot_free
+        res = np.linalg.norm(np.where(free, F, 0.0), axis=1) + \
+            np.linalg.norm(np.where(rot_free, T, 0.0), axis=1) / self.lever
+        has_free = free.any(axis=1) | rot_free.any(axis=1)
+        fc = np.array([i.phys.normalForce.norm() for i in self.In]) + \
+            np.array([i.phys.shearForce.norm() for i in self.Is])
+        fc = fc[fc > 0]
+        if not has_free.any():
+            return 0.0
+        if len(fc) == 0:
+            return 0.0 if not res[has_free].any() else float("inf")
+        return float(res[has_free].mean() / fc.mean())
+
+    def predicted_velocity(self):
+        """The predicted velocity field of the increment about to start, (N, 3) translations [m/s] and
+        (N, 3) rotations [rad/s]: the mean rates of the last increment, (x_k - x_k-1) / (t_k - t_k-1) and
+        the rotation vector of R_k R_k-1^T (the axial vector of its skew part, small rotations) over
+        t_k - t_k-1, from the states at the last two distinct increment starts (a coupling iteration after
+        a restore, or a halving, starts again at the same clock and keeps the same prediction, so the
+        mechanics answer depends on the pressures and the start state only); before two starts, the
+        affine field of the loading, no rotation. (Predicting a repeat from the last iterate's own end
+        state instead, measured on gs094 to strain 0.005: fewer DEM steps per advance but 5.3 coupling
+        iterations per increment instead of 2.7, the answer then depending on the iteration history.)"""
+        x, R = self.positions(), self.orientations()
+        starts = getattr(self, "starts", [])
+        if not starts or self.time > starts[-1][0]:
+            self.starts = starts = (starts + [(self.time, x, R)])[-2:]
+        if len(starts) == 2 and self.time == starts[1][0]:
+            (t0, x0, R0), (t1, x1, R1) = starts
+            return (x1 - x0) / (t1 - t0), rotation_vector(np.einsum("nij,nkj->nik", R1, R0)) / (t1 - t0)
+        return self.affine_velocity(x), np.zeros((self.N, 3))
+
+    def predict(self, dt_inc):
+        """Predictor of equilibrium stepping: one DEM step of the set-up step dt0 in which every degree of
+        freedom moves by its increment over ``dt_inc``: the supports exactly (v_imp dt_inc), the free ones
+        by the predicted field (:meth:`predicted_velocity`) x dt_inc; the contact laws see the motion
+        through the body velocities as in any step (incremental shear included). Then every free
+        velocity is set to zero and the supports are held (the hold follows)."""
+        O, V3 = self.O, self.V3
+        v, w = self.predicted_velocity()
+        scale = dt_inc / self.dt0
+        O.dt = self.dt0
+        for i, cid in enumerate(self.clump):
+            st = O.bodies[cid].state
+            st.vel = V3(*[scale * float(self.vimp[i][k] if self.blocked[i][k] else v[i][k]) for k in range(3)])
+            st.angVel = V3(*[scale * float(w[i][k]) if self.rot_free[i][k] else 0.0 for k in range(3)])
+        O.step()
+        for cid in self.clump:
+            st = O.bodies[cid].state
+            st.vel = V3(0, 0, 0)
+            st.angVel = V3(0, 0, 0)
+
+    def hold(self, max_steps, tol, ke_tol, every):
+        """Equilibrium stepping after the predictor: the supports held still (no physical time passes),
+        Cundall-damped steps of dt0 until unbalanced() <= tol and kinetic <= ke_tol elastic, checked every
+        ``every`` steps, at most ``max_steps``. A state whose forces balance (unbalanced <= tol) while
+        grains still move is a force-free drift (a piece the tears cut loose: Cundall damping acts on
+        forces only): its free velocities are set to zero. The pulled supports get their imposed
+        velocities back at the end (the next increment's fixed stepping, or its prediction, needs them).
+        Returns (kinetic energy at the end, steps taken, largest kinetic energy checked)."""
+        O, V3 = self.O, self.V3
+        O.dt = self.dt0
+        # the forces of a step are those of the positions it starts from: one step first, so that the
+        # check sees the forces of the state it judges
+        O.step()
+        done = 1
+        ke_max = 0.0
+
+        def check():
+            # the energies only once the forces balance (a check is then ~2 passes over the channels)
+            uf = self.unbalanced()
+            ke = self.kinetic() if uf <= tol or done >= max_steps else float("nan")
+            return uf, ke, uf <= tol and ke <= ke_tol * self.elastic()
+
+        uf, ke, ok = check()
+        while done < max_steps and not ok:
+            if uf <= tol:
+                ke_max = max(ke_max, ke)
+                for i, cid in enumerate(self.clump):
+                    st = O.bodies[cid].state
+                    st.vel = V3(*[float(st.vel[k]) if self.blocked[i][k] else 0.0 for k in range(3)])
+                    st.angVel = V3(0, 0, 0)
+            n = min(every, max_steps - done)
+            for _ in range(n):
+                O.step()
+            done += n
+            uf, ke, ok = check()
+        ke_max = max(ke_max, ke)
+        for i, cid in enumerate(self.clump):
+            st = O.bodies[cid].state
+            st.vel = V3(*[float(self.vimp[i][k]) if self.blocked[i][k] else float(st.vel[k]) for k in range(3)])
+        return ke, done, ke_max
 
     def settle(self, settle_max, ke_tol):
         """Hold the supports still and step on (no physical time passes) until the non-affine kinetic
@@ -385,6 +526,11 @@ class Scene:
         self.O.loadTmp("increment")
         self.torn, self.time = self.saved[0].copy(), self.saved[1]
         self.refresh()
+
+
+def rotation_vector(R):
+    """(N, 3) rotation vectors of the small rotations R (N, 3, 3): the axial vector of (R - R^T) / 2."""
+    return 0.5 * np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
 
 
 def _text(a):

@@ -34,7 +34,9 @@ def make_mechanics_solver(mechanics, material, box, ms, viscoplastic: bool) -> M
         from .yade import YadeMechanics
         return YadeMechanics(scene, material, h_min, viscoplastic, dt_step=dt_step, damping=m.damping,
                              mass_factor=m.mass_factor, dt_inc=increment_time(m),
-                             settle=(m.settle_steps, 0.5 * m.ke_ratio_max))
+                             settle=(m.settle_steps, 0.5 * m.ke_ratio_max),
+                             equilibrium=(m.equilibrium_tol, m.equilibrium_check_steps)
+                             if m.stepping == "equilibrium" else None)
     if m.solver == "reference":
         return make_reference(m, material, box, ms, viscoplastic, scene)
     raise KeyError(m.solver)

@@ -141,11 +141,18 @@ class MechState:
 class MechanicsSolver(Closable):
     """Interface: advance(p_rel, torn, dt) -> MechState; save(); restore(); close(). ``scene`` is the
     MechScene it solves; ``last_regularisation`` is the largest regularisation force over the largest
-    contact force of the last advance, for solvers that regularise (None otherwise)."""
+    contact force of the last advance, for solvers that regularise (None otherwise);
+    ``dem_steps_taken`` the DEM steps of all advances of this process and ``dem_advances`` their number,
+    for solvers that step (None otherwise); ``last_dem_steps`` the DEM steps and ``last_unbalanced`` the
+    unbalanced force ratio of the last advance's end state (DEM solvers; NaN otherwise)."""
 
     name = "abstract"
     scene: MechScene
     last_regularisation: float | None = None
+    dem_steps_taken: int | None = None
+    dem_advances: int = 0
+    last_unbalanced: float = float("nan")
+    last_dem_steps: float = float("nan")
 
     def grain_von_mises(self, st: MechState, p_rel) -> np.ndarray:
         """Von Mises stress of each grain [Pa] (Love-Weber over the forces on the grain)."""

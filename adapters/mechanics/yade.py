@@ -30,10 +30,13 @@ class YadeMechanics(MechanicsSolver):
 
     def __init__(self, scene: MechScene, material, h_min: float, viscoplastic: bool = True, *, dt_step: float,
                  damping: float, mass_factor: float, threads: int = 1, extra=(), dt_inc: float | None = None,
-                 settle: tuple | None = None):
+                 settle: tuple | None = None, equilibrium: tuple | None = None):
         """``material``: the case's [material] settings; ``h_min`` the lower bound of h in the shear stiffness
         [m]; ``dt_step`` the DEM step [s]; ``dt_inc`` the full increment (None: every advance steps at
-        dt_step); ``settle`` (settle_steps, kinetic/elastic target) or None; ``extra`` the bonds of the bonded
+        dt_step); ``settle`` (settle_steps, kinetic/elastic target) or None; ``equilibrium`` None (fixed
+        stepping) or (unbalanced force tolerance, steps between checks): after the loading ramp the grains
+        step on with the supports held until the unbalanced force ratio and kinetic/elastic (the settle
+        target) are below their limits, at most settle_steps steps; ``extra`` the bonds of the bonded
         model."""
         if not YADE_LIB.is_dir() or shutil.which(YADE_PY) is None:
             raise SolverDied("YADE is not installed (Debian package yade): run `make setup`")
@@ -44,6 +47,13 @@ class YadeMechanics(MechanicsSolver):
         self.settle_steps = float(settle[0]) if settle else 0.0
         self.settle_ke = float(settle[1]) if settle else 0.0
         self.last_settle_steps = 0
+        self.eq_tol = float(equilibrium[0]) if equilibrium else 0.0
+        self.eq_every = float(equilibrium[1]) if equilibrium else 0.0
+        if equilibrium and not (self.eq_tol > 0 and self.eq_every >= 1):
+            raise ValueError(f"equilibrium stepping needs a tolerance > 0 and >= 1 step between checks, got "
+                             f"{equilibrium!r}")
+        self.last_unbalanced = float("nan")
+        self.dem_steps_taken, self.dem_advances = 0, 0
         self.viscoplastic = bool(viscoplastic)
         # one OpenMP thread: YADE's parallel loops busy-wait, and at these sizes threads only contend
         # with the flow solver and with other runs (measured: 1000 steps from 1.1 s to 23 s)
@@ -79,11 +89,15 @@ class YadeMechanics(MechanicsSolver):
         # the kinetic energy is sampled every ~100 DEM steps (each sample is a Python pass over the grains)
         out = self._call("advance", [np.asarray(p_rel, float), np.asarray(torn, bool),
                                      np.array([n_steps, relax_dt, float(max(2, n_steps // 100)), step,
-                                               self.settle_steps, self.settle_ke])])
+                                               self.settle_steps, self.settle_ke, self.eq_tol, self.eq_every])])
         width, fn, fs, overlap, F, x, misc, fc, self.last_bond_forces, rot = out
         st = MechState(width, fn, fs, overlap, F, x, float(misc[0]), float(misc[1]), float(misc[2]), fc,
                        kinetic_end=float(misc[3]), rotation=rot.reshape(-1, 3, 3))
         self.last_settle_steps = int(misc[4])
+        self.last_unbalanced = float(misc[5])
+        self.last_dem_steps = int(misc[6])
+        self.dem_steps_taken += self.last_dem_steps
+        self.dem_advances += 1
         for name in ("width", "grain_force"):
             if not np.all(np.isfinite(getattr(st, name))):
                 raise FloatingPointError(f"YADE returned non-finite {name}: the DEM step is unstable")

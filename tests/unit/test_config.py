@@ -105,3 +105,19 @@ def test_command_line_reports_one_line_and_exit_code_2(tmp_results):
     r = subprocess.run([sys.executable, "-m", "workflow", "check", "smoke", "--set", "geometry.seed=-1"],
                        capture_output=True, text=True, cwd=CASES_DIR.parent)
     assert r.returncode == 2 and "geometry.seed = -1" in r.stderr
+
+
+@pytest.mark.parametrize("overrides, words", [
+    (["mechanics.stepping=equilibrium", "mechanics.grain_model=bonded"],
+     ["mechanics.stepping = 'equilibrium'", "lumped grain model only", "allowed value is 'fixed'"]),
+    (["mechanics.stepping=equilibrium", "mechanics.settle_steps=20"],
+     ["mechanics.settle_steps = 20", "allowed >= mechanics.equilibrium_check_steps = 50"]),
+    (["mechanics.stepping=static"], ["mechanics.stepping = 'static'", "'fixed', 'equilibrium'"]),
+    (["mechanics.equilibrium_tol=0"], ["mechanics.equilibrium_tol = 0", "> 0 and < 1"]),
+    (["mechanics.equilibrium_check_steps=0"], ["mechanics.equilibrium_check_steps = 0", ">= 1"]),
+])
+def test_equilibrium_stepping_keys_are_validated(overrides, words):
+    with pytest.raises(CaseError) as err:
+        build_case({}, overrides)
+    for w in words:
+        assert w in str(err.value)
