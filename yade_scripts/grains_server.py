@@ -352,8 +352,8 @@ class Scene:
         a restore, or a halving, starts again at the same clock and keeps the same prediction, so the
         mechanics answer depends on the pressures and the start state only); before two starts, the
         affine field of the loading, no rotation. (Predicting a repeat from the last iterate's own end
-        state instead, measured on gs094 to strain 0.005: fewer DEM steps per advance but 5.3 coupling
-        iterations per increment instead of 2.7, the answer then depending on the iteration history.)"""
+        state instead, measured on gs094 to strain 0.005: 4.6 coupling iterations per increment instead
+        of 3.0 and no fewer DEM steps per advance, the answer then depending on the iteration history.)"""
         x, R = self.positions(), self.orientations()
         starts = getattr(self, "starts", [])
         if not starts or self.time > starts[-1][0]:
@@ -513,13 +513,19 @@ class Scene:
         self.saved = (self.torn.copy(), self.time)
 
     def dump(self, path):
-        """Checkpoint: the whole YADE scene to ``path`` (binary boost archive), our numbers returned."""
+        """Checkpoint: the whole YADE scene to ``path`` (binary boost archive), our numbers returned: the
+        torn set, the clock and the predictor's increment starts (clocks, positions, orientations)."""
         self.O.save(path)
-        return [self.torn.copy(), np.array(self.time)]
+        starts = getattr(self, "starts", [])
+        return [self.torn.copy(), np.array(self.time), np.array([t for t, _, _ in starts], dtype=float),
+                np.array([x for _, x, _ in starts], dtype=float).reshape(-1, self.N, 3),
+                np.array([R for _, _, R in starts], dtype=float).reshape(-1, self.N, 3, 3)]
 
-    def load(self, path, torn, clock):
+    def load(self, path, torn, clock, starts_t=None, starts_x=None, starts_R=None):
         self.O.load(path)
         self.torn, self.time = torn.astype(bool).copy(), float(clock)
+        self.starts = [] if starts_t is None else [(float(t), x.copy(), R.copy())
+                                                   for t, x, R in zip(starts_t, starts_x, starts_R)]
         self.refresh()
 
     def restore(self):
@@ -589,7 +595,7 @@ def main():
             elif word == "dump":
                 send("ok", scene.dump(_text(arrs[0])))
             elif word == "load":
-                scene.load(_text(arrs[0]), arrs[1], float(arrs[2]))
+                scene.load(_text(arrs[0]), arrs[1], float(arrs[2]), *arrs[3:])
                 send("ok")
             elif word == "restore":
                 scene.restore()

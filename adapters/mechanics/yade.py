@@ -108,12 +108,14 @@ class YadeMechanics(MechanicsSolver):
 
     def dump(self, path: Path) -> dict:
         """Checkpoint: YADE's scene into ``path`` (Omega.save) and the server's own numbers (returned)."""
-        torn, clock = self._call("dump", [_text(str(path))])
-        return {"torn": torn.astype(bool), "time": clock}
+        torn, clock, st_t, st_x, st_R = self._call("dump", [_text(str(path))])
+        # the increment starts the equilibrium stepping's predictor extrapolates from
+        return {"torn": torn.astype(bool), "time": clock, "starts_t": st_t, "starts_x": st_x, "starts_R": st_R}
 
     def load(self, path: Path, d: dict) -> None:
         """Back to a checkpoint made by :meth:`dump` (after the usual set-up of a fresh process)."""
-        self._call("load", [_text(str(path)), np.asarray(d["torn"], bool), np.asarray(d["time"], float)])
+        self._call("load", [_text(str(path)), np.asarray(d["torn"], bool), np.asarray(d["time"], float),
+                            *(np.asarray(d[k], float) for k in ("starts_t", "starts_x", "starts_R"))])
 
     def restore(self):
         self._call("restore")

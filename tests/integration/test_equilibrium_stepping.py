@@ -54,17 +54,39 @@ def test_equilibrium_stepping_stops_static_and_gives_the_static_stress():
         assert uf_here <= uf_server <= m.equilibrium_tol          # the state it stopped in is balanced
         assert ke <= 0.5 * m.ke_ratio_max
         assert 1 < n < 1 + m.settle_steps                          # stopped by the criterion, not the cap
-        # static reference within 1.5%: YADE's contact kinematics (rotating normals and shear frames) is
-        # geometrically nonlinear, the reference linear (docs/deformation.md: -0.3 to -0.8% on gs094)
-        assert sigma == pytest.approx(sigma_ref, rel=0.015)
+        # static reference within 1%: YADE's contact kinematics (rotating normals and shear frames) is
+        # geometrically nonlinear, the reference linear (docs/deformation.md: -0.3 to -0.8% on gs094);
+        # measured -0.19, -0.30, -0.42, -0.18%
+        assert sigma == pytest.approx(sigma_ref, rel=0.01)
     assert len(set(steps)) > 1                   # the count follows the state, not a fixed number
 
 
 def test_fixed_stepping_of_the_same_increments_is_neither_balanced_nor_static():
-    # what the criterion buys: the default 1000 fixed steps end the first increment far from balance,
-    # and its stress outside the tolerance the equilibrium stepping meets
+    # what the criterion buys: the default 1000 fixed steps end the first increment far from balance
+    # (measured r = 0.073) and its stress outside the tolerance the equilibrium stepping meets (+3.5%)
     case, out = run("fixed", [0.0])
     sigma, sigma_ref, uf_here, uf_server, n, _ = out[0]
     assert n == case.settings.mechanics.steps_per_increment
     assert uf_server > case.settings.mechanics.equilibrium_tol
-    assert abs(sigma / sigma_ref - 1) > 0.015
+    assert abs(sigma / sigma_ref - 1) > 0.01
+
+
+def test_a_checkpoint_keeps_the_prediction_so_a_resumed_increment_is_bit_identical(tmp_path):
+    # the predictor extrapolates from the last two increment starts: the checkpoint carries them
+    case = load_case("gs094", DRY + ["mechanics.stepping=equilibrium"])
+    ms = solidify(case)
+    dt = increment_time(case.settings.mechanics)
+    C = len(ms.channels.half_width)
+    p, torn = np.full(C, -1e4), np.zeros(C, bool)
+    with mechanics(case, ms) as mech:
+        for _ in range(2):
+            mech.advance(p, torn, dt)
+        d = mech.dump(tmp_path / "yade.bin")
+        on = mech.advance(p, torn, dt)
+        steps_on = mech.last_dem_steps
+    assert len(d["starts_t"]) == 2
+    with mechanics(case, ms) as mech:
+        mech.load(tmp_path / "yade.bin", d)
+        again = mech.advance(p, torn, dt)
+        assert mech.last_dem_steps == steps_on
+    assert np.array_equal(again.width, on.width) and np.array_equal(again.grain_force, on.grain_force)
