@@ -2,7 +2,10 @@
 
 Every solver takes the scene, the [material] settings, h_min and the viscoplasticity effect first.
 Time step and mass scaling: an increment of ``mechanics.strain_increment`` lasts
-dt_inc = strain_increment / strain_rate and is made of ``mechanics.steps_per_increment`` DEM steps.
+dt_inc = strain_increment / strain_rate and is made of ``mechanics.steps_per_increment`` DEM steps
+(``mechanics.stepping = "fixed"``), or of a predictor step and as many held-support steps as static
+equilibrium needs (``"equilibrium"``: unbalanced force ratio <= ``mechanics.equilibrium_tol``, checked every
+``mechanics.equilibrium_check_steps``, at most ``mechanics.settle_steps``; yade_scripts/grains_server.py).
 """
 from __future__ import annotations
 
