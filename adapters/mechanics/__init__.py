@@ -2,7 +2,10 @@
 
 Every solver takes the scene, the [material] settings, h_min and the viscoplasticity effect first.
 Time step and mass scaling: an increment of ``mechanics.strain_increment`` lasts
-dt_inc = strain_increment / strain_rate and is made of ``mechanics.steps_per_increment`` DEM steps.
+dt_inc = strain_increment / strain_rate and is made of ``mechanics.steps_per_increment`` DEM steps
+(``mechanics.stepping = "fixed"``), or of a predictor step and as many held-support steps as static
+equilibrium needs (``"equilibrium"``: unbalanced force ratio <= ``mechanics.equilibrium_tol``, checked every
+``mechanics.equilibrium_check_steps``, at most ``mechanics.settle_steps``; yade_scripts/grains_server.py).
 """
 from __future__ import annotations
 
@@ -34,7 +37,9 @@ def make_mechanics_solver(mechanics, material, box, ms, viscoplastic: bool) -> M
         from .yade import YadeMechanics
         return YadeMechanics(scene, material, h_min, viscoplastic, dt_step=dt_step, damping=m.damping,
                              mass_factor=m.mass_factor, dt_inc=increment_time(m),
-                             settle=(m.settle_steps, 0.5 * m.ke_ratio_max))
+                             settle=(m.settle_steps, 0.5 * m.ke_ratio_max),
+                             equilibrium=(m.equilibrium_tol, m.equilibrium_check_steps)
+                             if m.stepping == "equilibrium" else None)
     if m.solver == "reference":
         return make_reference(m, material, box, ms, viscoplastic, scene)
     raise KeyError(m.solver)
