@@ -510,11 +510,11 @@ def _fig8(p: Plan, rows: list[dict]) -> None:
         ax.errorbar([r[x] for r in rs], [r["sigma_max_Pa_mean"] / 1e6 for r in rs],
                     yerr=[0.0 if math.isnan(r["sigma_max_Pa_std"]) else r["sigma_max_Pa_std"] / 1e6 for r in rs],
                     fmt="o-", capsize=3, label=(lab + "; " if lab else "") +
-                    f"{p.case['geometry']['n_grains']} grains, mean +- std over {seeds} seeds "
-                    f"(n/runs; rising: sigma_max is a lower bound)")
+                    f"{p.case['geometry']['n_grains']} grains, mean +- std, {seeds} seeds (n/runs)")
         for r in rs:                      # runs that finished / runs of the point (failed ones: points.csv)
             if r["n"]:
-                rising = f", {r['n_peak_at_end']} rising at the end" if r["n_peak_at_end"] else ""
+                rising = (f", {r['n_peak_at_end']} still rising at the end (a lower bound)" if r["n_peak_at_end"]
+                          else "")
                 ax.annotate(f"{r['n']}/{r['n'] + r['n_failed']}{rising}", (r[x], r["sigma_max_Pa_mean"] / 1e6),
                             fontsize=7, textcoords="offset points", xytext=(5, -10))
         lost = [r[x] for r in rs if not r["n"]]
