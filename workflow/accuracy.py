@@ -40,7 +40,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,7 +48,7 @@ import numpy as np
 
 from .config import CaseError, case_hash, load_case, load_schema, parse_override, split_overrides
 from .output import result_dir, write_json
-from .sweep import SEED_KEY, Plan, Run, _label, _sayer, execute, parse_over, toml_value
+from .sweep import SEED_KEY, Plan, Run, _label, _sayer, execute, parse_over, report, toml_value
 
 MONOLITHIC = "coupling.scheme=monolithic"
 GRAINS_KEY = "geometry.n_grains"
@@ -413,12 +412,4 @@ def run_study(case_ref: str, overrides=()) -> dict:
 
 def main(case_ref: str, overrides=(), knobs=()) -> int:
     ov = split_overrides(overrides) + ([f"accuracy.only={json.dumps(' '.join(knobs))}"] if knobs else [])
-    try:
-        out = run_study(case_ref, ov)
-    except CaseError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    if out["failed"]:
-        print(f"warning: {out['failed']} of {out['runs']} runs failed; accuracy.csv and accuracy.log say why",
-              file=sys.stderr)
-    return 0
+    return report(lambda: run_study(case_ref, ov), "accuracy.csv and accuracy.log")

@@ -553,13 +553,18 @@ def _fig4(p: Plan, rows: list[dict]) -> None:
 FIGURES = {"fig8": _fig8, "fig4": _fig4}
 
 
-def main(case_ref: str, over: str = "", overrides=()) -> int:
+def report(study, where: str) -> int:
+    """Exit status of a many-run command: run ``study()`` (a dict with ``runs`` and ``failed``); 2 with one
+    line for a bad case, else 0, with a warning naming ``where`` the failures are told."""
     try:
-        out = run_sweep(case_ref, over, overrides)
+        out = study()
     except CaseError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if out["failed"]:
-        print(f"warning: {out['failed']} of {out['runs']} runs failed; points.csv and sweep.log say why",
-              file=sys.stderr)
+        print(f"warning: {out['failed']} of {out['runs']} runs failed; {where} say why", file=sys.stderr)
     return 0
+
+
+def main(case_ref: str, over: str = "", overrides=()) -> int:
+    return report(lambda: run_sweep(case_ref, over, overrides), "points.csv and sweep.log")

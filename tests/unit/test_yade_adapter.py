@@ -14,13 +14,19 @@ from ..scenes import MAT, two_grains
 MOCK = Path(__file__).resolve().parents[1] / "mock_yade_server.py"
 
 
-@pytest.fixture
-def mocked(tmp_path, monkeypatch):
+def mock_server(tmp_path, monkeypatch) -> Path:
+    """The adapter pointed at the mock server; returns the file the mock logs its advance requests to."""
     monkeypatch.setattr(yade_adapter, "SERVER", MOCK)
     monkeypatch.setattr(yade_adapter, "YADE_PY", sys.executable)
     monkeypatch.setattr(yade_adapter, "YADE_LIB", tmp_path)
     log = tmp_path / "requests.txt"
     monkeypatch.setenv("MOCK_YADE_LOG", str(log))
+    return log
+
+
+@pytest.fixture
+def mocked(tmp_path, monkeypatch):
+    log = mock_server(tmp_path, monkeypatch)
     mech = yade_adapter.YadeMechanics(two_grains(), MAT, 1e-7, False, dt_step=1e-3, damping=0.7, mass_factor=4.0,
                                       dt_inc=0.5, settle=(200, 5e-3))
     yield mech, log
@@ -44,11 +50,7 @@ def test_setup_and_an_increment_read_back_into_a_mech_state(mocked):
 
 
 def test_equilibrium_stepping_sends_its_tolerance_and_check_interval(tmp_path, monkeypatch):
-    monkeypatch.setattr(yade_adapter, "SERVER", MOCK)
-    monkeypatch.setattr(yade_adapter, "YADE_PY", sys.executable)
-    monkeypatch.setattr(yade_adapter, "YADE_LIB", tmp_path)
-    log = tmp_path / "requests.txt"
-    monkeypatch.setenv("MOCK_YADE_LOG", str(log))
+    log = mock_server(tmp_path, monkeypatch)
     with pytest.raises(ValueError, match="equilibrium stepping needs a tolerance > 0"):
         yade_adapter.YadeMechanics(two_grains(), MAT, 1e-7, False, dt_step=1e-3, damping=0.7, mass_factor=4.0,
                                    dt_inc=0.5, settle=(200, 5e-3), equilibrium=(0.0, 50))
