@@ -57,6 +57,7 @@ class FlowParticipant:
         self.mu, self.K_l, self.p_a = material.mu_l, material.K_l, material.p_a
         self.h_closed = flow.h_closed_fraction * h_mean
         self.film = flow.closed_channels == "film"
+        self.h_wet = self.h_closed * (1 + 1e-9) + 1e-300   # just above h_closed: the least h a wet triangle has
         self.bc_type = tuple(getattr(flow, f"bc_{f}") for f in FACES)
         self.bc_value = tuple(getattr(flow, f"value_{f}") for f in FACES)
         self.compressible = compressible
@@ -75,7 +76,7 @@ class FlowParticipant:
         raised just above it (the film's conductance and compressibility; its source keeps the true rate)."""
         if not self.film:
             return h
-        return np.where(torn_tri, h, np.maximum(h, self.h_closed * (1 + 1e-9) + 1e-300))
+        return np.where(torn_tri, h, np.maximum(h, self.h_wet))
 
     def problem(self, h, source, p_old, inv_dt: float, torn=None, v_star=None, bc=None) -> FlowProblem:
         """The discrete problem for per-triangle h [m], source [m/s] and (shrinkage) v* [m/s], nodes no wet
@@ -95,7 +96,7 @@ class FlowParticipant:
         net = self.network
         h = self.film_floor(0.5 * width[net.tri_channel], torn[net.tri_channel])
         if wet is not None:
-            h = np.where(wet, np.maximum(h, self.h_closed * (1 + 1e-9) + 1e-300), 0.0)
+            h = np.where(wet, np.maximum(h, self.h_wet), 0.0)
         v_star = None if self.shrinkage is None else self.shrinkage.v_star[net.tri_channel]
         return self.problem(h, wdot[net.tri_channel], p_old, (1.0 / dt) if self.compressible else 0.0,
                             torn[net.tri_channel], v_star)
