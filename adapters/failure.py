@@ -7,6 +7,15 @@ with a torn channel that is connected. Tears cascade: each newly torn channel co
 neighbours, which are tested with the same pressures until nothing changes. A torn channel stays
 torn, carries p_a in the mechanics and drops out of the flow. The cavitation pressure of the widest
 connected intact channel, p_c,max = p_a - gamma cos Theta / h_max, is what Fig. 6 plots.
+
+The torn channel's liquid (``failure.torn_liquid``, :class:`TornLiquid`): "delivered" (the paper, section
+2.5: "the liquid is sucked into the rest of the liquid network and the channel becomes dry") hands the
+volume V_g = sum_{c in g} A_c w_c,start [m3] of each group g of channels torn in an increment (connected by
+triple lines; w at the start of the increment, A_c the channel's network area) to the intact wet channels
+R_g sharing a triple line with the group, over that increment, as a uniform inflow per unit area
+    q_c = sum_{g: c in R_g} V_g / (dt A(R_g))                                          [m/s]
+(the flow's source becomes wdot_c - q_c); a group with no intact wet neighbour gives its liquid to the
+crack. "lost": the torn channel leaves the flow and its liquid leaves the balance.
 """
 from __future__ import annotations
 
@@ -96,16 +105,59 @@ def cavitation_pressure_max(graph: ChannelGraph, half_width: np.ndarray, torn: n
     return float(p_a - gamma_cos / half_width[c]), c
 
 
+class TornLiquid:
+    """``failure.torn_liquid = "delivered"``: where the liquid of the channels torn in an increment goes
+    (module docstring). ``area`` is each channel's network area [m2] (the flow's own integration area, so
+    that the delivered inflow integrates to V_g exactly)."""
+
+    def __init__(self, graph: ChannelGraph, area: np.ndarray):
+        self.graph = graph
+        self.area = np.asarray(area, float)
+
+    def inflow(self, torn_start: np.ndarray, torn: np.ndarray, wet_start: np.ndarray, width_start: np.ndarray,
+               dt: float) -> tuple[np.ndarray, float, float]:
+        """Per channel the delivered inflow q_c [m/s] of the increment dt [s] in which the channels
+        ``torn & ~torn_start`` tore, the volume delivered to the network and the volume given to the crack
+        [m3]. Only channels wet at the start (``wet_start``) held liquid; the recipients are the channels
+        wet at the start and intact now."""
+        q = np.zeros(len(self.area))
+        new = np.asarray(torn, bool) & ~np.asarray(torn_start, bool)
+        held = new & np.asarray(wet_start, bool)
+        if not held.any():
+            return q, 0.0, 0.0
+        from scipy.sparse.csgraph import connected_components
+        idx = np.nonzero(new)[0]
+        sub = self.graph.adjacency[idx][:, idx]
+        n_g, lab = connected_components(sub, directed=False)
+        volume = np.bincount(lab, weights=(self.area * np.maximum(width_start, 0.0) * held)[idx], minlength=n_g)
+        recipient = np.asarray(wet_start, bool) & ~np.asarray(torn, bool)
+        delivered = crack = 0.0
+        for g in range(n_g):
+            if volume[g] <= 0:
+                continue
+            near = np.asarray(self.graph.adjacency[idx[lab == g]].sum(axis=0)).ravel() > 0
+            to = near & recipient
+            a = float(self.area[to].sum())
+            if a > 0:
+                q[to] += volume[g] / (dt * a)
+                delivered += float(volume[g])
+            else:
+                crack += float(volume[g])
+        return q, delivered, crack
+
+
 class FailureRule:
     """The failure effect as a component: the criterion on a channel graph with the case's gamma cos Theta
     and p_a; ``cascade_held`` chooses ``failure.cascade = "held_pressure"`` (else one generation per
-    call, "resolved")."""
+    call, "resolved"); ``torn_liquid`` the :class:`TornLiquid` component (None: "lost")."""
 
-    def __init__(self, graph: ChannelGraph, gamma_cos: float, p_a: float, cascade_held: bool = False):
+    def __init__(self, graph: ChannelGraph, gamma_cos: float, p_a: float, cascade_held: bool = False,
+                 torn_liquid: TornLiquid | None = None):
         self.graph = graph
         self.gamma_cos = gamma_cos
         self.p_a = p_a
         self.cascade_held = cascade_held
+        self.torn_liquid = torn_liquid
 
     def apply(self, p: np.ndarray, half_width: np.ndarray, torn: np.ndarray) -> np.ndarray:
         """The torn set after the criterion on the channel pressures p [Pa] and half-widths [m]."""
@@ -139,5 +191,10 @@ class FailureRule:
 
 def failure_rule(network, n_channels: int, failure, material) -> FailureRule:
     """The rule of the case's [failure] and [material] settings on ``network``."""
-    return FailureRule(channel_graph(network, n_channels, failure.free_faces), material.gamma_cos_theta,
-                       material.p_a, failure.cascade == "held_pressure")
+    graph = channel_graph(network, n_channels, failure.free_faces)
+    torn_liquid = None
+    if failure.torn_liquid == "delivered":
+        torn_liquid = TornLiquid(graph, np.bincount(network.tri_channel, weights=network.tri_area(),
+                                                    minlength=n_channels))
+    return FailureRule(graph, material.gamma_cos_theta, material.p_a, failure.cascade == "held_pressure",
+                       torn_liquid)

@@ -73,6 +73,7 @@ class IncrementResult:
     verified: bool = True              # the accepted iterate passed the update, volume and quasi-static tests
     pinned: bool = False               # some cluster was accepted on a bracket narrower than volume_tol x abs_tol
     limit_tears: int = 0               # tears decided at the capillary limit (no equilibrium above it)
+    liquid: dict | None = None         # the increment's liquid volumes [m3] (FlowParticipant.liquid_balance)
 
 
 class Bracket:
@@ -160,6 +161,16 @@ class Bracket:
         return x
 
 
+def torn_inflow(failure, torn_start, torn, wet_start, w_start, dt: float):
+    """The delivered inflow per channel [m/s] of the channels torn so far in the increment dt [s] (torn now,
+    not at its start), the volume delivered and the volume given to the crack [m3]: ``failure.torn_liquid``
+    (adapters/failure.py TornLiquid); (None, 0, 0) without failure or with "lost"."""
+    tl = None if failure is None else failure.torn_liquid
+    if tl is None:
+        return None, 0.0, 0.0
+    return tl.inflow(torn_start, torn, wet_start, w_start, dt)
+
+
 def step_with_halvings(attempt, restore, dt: float, max_halvings: int) -> IncrementResult:
     """``attempt(dt)``; an increment that raises :class:`CouplingDiverged` is retried from the saved state
     (``restore()``) with dt/2, up to ``max_halvings`` times, then the error is raised with the count."""
@@ -235,6 +246,7 @@ class IncrementLoop:
         mech.save()
         w_start = self.width.copy()
         torn = self.torn.copy()
+        wet_start = self.flow.wet(w_start, self.torn)
         lab, m = self.cl.clusters(w_start, torn)
         x = self.cl.cluster_mean(self.p_channel, lab, m)
         self.acc.start_increment()
@@ -261,8 +273,9 @@ class IncrementLoop:
                                        f"{st.kinetic_state:.3e} J > elastic {st.elastic:.3e} J at the end of the "
                                        f"increment)", n_new, "equilibrium")
             wdot = (st.width - w_start) / dt
+            inflow, delivered, to_crack = torn_inflow(self.failure, self.torn, torn, wet_start, w_start, dt)
             try:
-                pc, p_nodal = self.flow.solve(st.width, wdot, torn, dt, self.p_nodal)
+                pc, p_nodal = self.flow.solve(st.width, wdot, torn, dt, self.p_nodal, inflow)
             except FloatingPointError as exc:
                 # a flow solve that cannot meet its backward error (an almost singular pocket): a shorter
                 # increment raises its compressibility term; the run ends with this line if none helps
@@ -352,6 +365,8 @@ class IncrementLoop:
                         k = 0
                         continue
                 p_nodal = self.cl.shift_nodal(p_nodal, lab_f, x - hx)
+                liquid = self.flow.liquid_balance(dt, st.width, torn, w_start, self.torn, wet_start, delivered,
+                                                  to_crack)
                 break
             if k >= self.cp.max_iterations:
                 raise CouplingDiverged(f"coupling did not converge in {k} iterations (last change "
@@ -364,7 +379,8 @@ class IncrementLoop:
         self.p_nodal = p_nodal
         self.p_dev = self.cl.deviations(pc, st.width, torn)
         return IncrementResult(dt, st, pc.copy(), p_nodal.copy(), torn.copy(), n_new, total, residuals, p_mech=p_mech,
-                               volume_residual=vol_residuals[-1], pinned=pinned_any, limit_tears=n_limit)
+                               volume_residual=vol_residuals[-1], pinned=pinned_any, limit_tears=n_limit,
+                               liquid=liquid)
 
     def bracket(self, m: int) -> Bracket:
         """A fresh per-cluster bracket within the admissible pressures p_a -+ gamma cos(Theta) / h_closed."""

@@ -40,7 +40,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..flow.base import is_wet, stiffness_pattern
-from .loop import (CouplingDiverged, IncrementResult, initial_interface, interface_state, limit_step,
+from .loop import (CouplingDiverged, IncrementResult, initial_interface, interface_state, limit_step, torn_inflow,
                    liquid_clusters, restore_interface, step_with_halvings)
 
 
@@ -123,7 +123,9 @@ class MonolithicLoop:
         fq = ~mech.fixed
         w_raw = mech.raw_width(q)
         w = np.maximum(w_raw, 0.0)
-        prob = self.flow.increment_problem(w, (w - w_start) / dt, torn, dt, self.p_nodal, wet=self._wet)
+        inflow = self._inflow[0]
+        src = (w - w_start) / dt if inflow is None else (w - w_start) / dt - inflow
+        prob = self.flow.increment_problem(w, src, torn, dt, self.p_nodal, wet=self._wet)
         prob.held = prob.held | front_held
         A, b, held, value = self.flow.assemble(prob)
         p = p.copy()
@@ -231,6 +233,7 @@ class MonolithicLoop:
                     ev = self._evaluate(q, p, *args)
                     prev = None
                     continue
+                self._final = (ev["prob"], ev["p"], front_held.copy())   # the liquid balance's solve
                 return q, p, it - 1, be
             if it > self.max_it:
                 break
@@ -286,7 +289,9 @@ class MonolithicLoop:
         lab, m = self.cl.clusters(w_start, torn)
         q, p = q_start.copy(), self.p_nodal.copy()
         n_new, n_limit, total, errors = 0, 0, 0, []
+        wet_start = self.flow.wet(w_start, self.torn)
         while True:
+            self._inflow = torn_inflow(self.failure, self.torn, torn, wet_start, w_start, dt)
             try:
                 q, p, its, be = self._solve_round(dt, torn, lab, m, w_start, q, p, q_start, t_end, L)
             except CouplingDiverged as exc:
@@ -316,6 +321,8 @@ class MonolithicLoop:
             break
         p_mech = cluster_load(self.flow.P, lab, m, self.cl.area, p, self.p_a)
         st = mech.accept(q, q_start, t_end, torn, p_mech, dt)
+        liquid = self.flow.liquid_balance(dt, w, torn, w_start, self.torn, wet_start, *self._inflow[1:],
+                                          last=self._final)
         self.torn = torn
         self.width = st.width
         self.p_channel = pc
@@ -324,4 +331,5 @@ class MonolithicLoop:
         # verified by construction: Newton stopped on the backward errors of both balances (the last one is
         # reported where the partitioned loop reports its volume residual)
         return IncrementResult(dt, st, pc.copy(), p.copy(), torn.copy(), n_new, total, errors, p_mech=p_mech,
-                               volume_residual=float(errors[-1]) if errors else 0.0, limit_tears=n_limit)
+                               volume_residual=float(errors[-1]) if errors else 0.0, limit_tears=n_limit,
+                               liquid=liquid)

@@ -17,7 +17,16 @@ def _scipy(network, box, **kw):
 
 
 SOLVERS = {"freefem": _freefem, "scipy": _scipy}
+# flow.linear_solver = "auto": FreeFEM factorises (UMFPACK); its Jacobi-preconditioned CG stops on a backward
+# error that cannot see the uniform part of a closed network's pressure, which only the compressibility
+# term fixes (measured: the network's liquid balance off by up to 4.5e-4 of its volume per increment at
+# rtol 1e-10, against 1e-9 factorised, and the factorisation costs the same: 15 / 17 ms at 100 grains,
+# 0.26 / 0.23 s at 1000, `make bench BENCH=flow`); scipy's AMG-CG resolves that mode (2e-9), and SuperLU
+# fills in at large networks, so scipy iterates
+AUTO_LINEAR = {"freefem": "direct", "scipy": "cg"}
 
 
-def make_flow_solver(name: str, network, box, linear_solver: str = "cg", rtol: float = 1e-12) -> FlowSolver:
-    return SOLVERS[name](network, box, linear_solver=linear_solver, rtol=rtol)
+def make_flow_solver(name: str, network, box, linear_solver: str = "auto", rtol: float = 1e-12) -> FlowSolver:
+    """The flow solver ``name`` with ``linear_solver`` "cg", "direct" or "auto" (AUTO_LINEAR)."""
+    linear = AUTO_LINEAR[name] if linear_solver == "auto" else linear_solver
+    return SOLVERS[name](network, box, linear_solver=linear, rtol=rtol)

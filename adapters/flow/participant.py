@@ -63,6 +63,7 @@ class FlowParticipant:
         self.compressible = compressible
         self.shrinkage = shrinkage
         self.P = channel_mean_operator(network, n_channels)
+        self.area = np.bincount(network.tri_channel, weights=network.tri_area(), minlength=n_channels)  # [m2]
         self._assembly = None
 
     def wet(self, width: np.ndarray, torn: np.ndarray) -> np.ndarray:
@@ -130,9 +131,56 @@ class FlowParticipant:
             p = self.solver.solve(prob)
             over = front & ~extra & (p > self.p_a)
             if not over.any():
-                return p
+                break
             extra |= over
+        self._last = (prob, p, extra)
         return p
+
+    def liquid_volume(self, width: np.ndarray, torn: np.ndarray) -> float:
+        """The liquid volume of the network, sum A_c w_c over the wet channels [m3] (network areas)."""
+        return float((self.area * width)[self.wet(width, torn)].sum())
+
+    def liquid_balance(self, dt: float, width, torn, w_start, torn_start, wet_start, delivered: float = 0.0,
+                       to_crack: float = 0.0, last=None) -> dict:
+        """The liquid volumes [m3] of an increment dt [s] from ``w_start``, ``torn_start`` (``wet_start`` the
+        wet channels then) to ``width``, ``torn``: the network's volume at the start and at the end, the
+        last solve's (:meth:`balance`; ``last`` as there) compression, face outflow and expelled volume,
+        the torn channels' liquid ``delivered`` to the network, given ``to_crack`` directly, and ``lost``
+        (what neither took: failure.torn_liquid = "lost"). With the film rule
+            start = volume + compression + faces + crack + lost,   crack = to_crack + expelled
+        to the flow solver's tolerance; with the dry rule the channels that closed take their liquid too."""
+        b = self.balance(dt, last)
+        new = np.asarray(torn, bool) & ~np.asarray(torn_start, bool) & np.asarray(wet_start, bool)
+        torn_volume = float((self.area * np.maximum(w_start, 0.0))[new].sum())
+        return {"start": float((self.area * w_start)[np.asarray(wet_start, bool)].sum()),
+                "volume": self.liquid_volume(width, torn), "compression": b["compression"], "faces": b["faces"],
+                "delivered": float(delivered), "crack": float(to_crack) + b["expelled"],
+                "lost": torn_volume - float(delivered) - float(to_crack)}
+
+    def balance(self, dt: float, last=None) -> dict:
+        """The liquid volumes [m3] of the last increment solve over dt [s] (or of ``last`` = (problem, nodal
+        pressure, crack-front nodes held), the monolithic scheme's), from the residual of its
+        assembled system r_i = (K p + m (p - p_old) + s)_i (zero at free nodes):
+            compression = dt sum_i m_i (p_i - p_old,i)   the liquid the pressure change compressed (+) or let
+                                                         expand (-),
+            expelled    = -dt sum_{front nodes held} r_i  pushed into the crack at the crack front,
+            faces       = -dt sum_{other held nodes} r_i  + the imposed outflow of flux faces (out of the box),
+            source      = dt sum_t A_t s_t over the wet triangles (the opening rates less the delivered inflow).
+        source + compression + expelled + faces = dt x the residual left at the free nodes (the solver's
+        tolerance): the network's liquid balance (tests/unit/test_torn_liquid.py)."""
+        from .base import inflow_vector, operator_parts
+        prob, p, extra = self._last if last is None else last
+        K, m, src = operator_parts(self.network, prob)
+        r = K @ p + m * (p - prob.p_old) + src
+        qin = sum(load.sum() for load in inflow_vector(self.network, prob, self.box))
+        held = prob.held.copy()
+        for j, t in enumerate(prob.bc_type):
+            if t == "pressure":
+                held |= self.network.node_face[:, j]
+        return {"compression": dt * float((m * (p - prob.p_old)).sum()),
+                "expelled": -dt * float(r[extra].sum()),
+                "faces": -dt * float(r[held & ~extra].sum() + qin),
+                "source": dt * float(src.sum())}
 
     def channel_means(self, p: np.ndarray, torn: np.ndarray) -> np.ndarray:
         """Area-weighted mean of the nodal pressure over each channel, p_a on torn channels [Pa]."""
@@ -140,9 +188,12 @@ class FlowParticipant:
         pc[torn] = self.p_a
         return pc
 
-    def solve(self, width, wdot, torn, dt, p_old):
-        """Channel-mean and nodal pressures [Pa] of the increment problem with the crack-front condition."""
-        p = self.solve_with_crack_front(self.increment_problem(width, wdot, torn, dt, p_old))
+    def solve(self, width, wdot, torn, dt, p_old, inflow=None):
+        """Channel-mean and nodal pressures [Pa] of the increment problem with the crack-front condition;
+        ``inflow`` per channel [m/s] (the torn channels' delivered liquid, adapters/failure.py TornLiquid)
+        is taken off the opening rates."""
+        src = wdot if inflow is None else wdot - inflow
+        p = self.solve_with_crack_front(self.increment_problem(width, src, torn, dt, p_old))
         return self.channel_means(p, torn), p
 
     def assemble(self, prob: FlowProblem):

@@ -33,6 +33,19 @@ def test_runs_to_the_end_with_every_increment_converged(tiny):
     assert s["end"].startswith("fractured") or s["end"] == "max_strain"
 
 
+def test_the_liquid_is_conserved_across_every_increment_and_tear(tiny):
+    # the film rule and the paper's torn-channel rule (failure.torn_liquid = "delivered"): the network's
+    # liquid changes only by compression and by what the crack takes, per increment to the flow solve's
+    # tolerance (FreeFEM factorised: measured 1.5e-9 of the volume; 1e-8 stated), and the torn channels'
+    # liquid went into the network (or the crack), none of it lost
+    case, s, hist, out = tiny
+    assert case["failure"]["torn_liquid"] == "delivered" and case["flow"]["closed_channels"] == "film"
+    assert s["liquid_balance_error_max"] <= 1e-8
+    assert s["torn_liquid_delivered_m3"] > 0 and s["torn_liquid_lost_m3"] == pytest.approx(0.0, abs=1e-12 * s["liquid_start_m3"])
+    # each increment starts with the liquid the last one ended with
+    np.testing.assert_allclose(hist["liquid_start"][1:], hist["liquid_volume"][:-1], rtol=1e-12)
+
+
 def test_pressure_falls_as_strain_grows_before_the_first_tear(tiny):
     case, s, hist, out = tiny
     intact = hist["n_torn"] == 0

@@ -85,6 +85,8 @@ def test_monolithic_tensile_run_tears_and_ends_with_every_increment_converged(tm
         assert np.all(f["verified"][:] == 1) and np.all(f["volume_residual"][:] <= case["coupling"]["newton_tol"])
         p_mean, n_torn = f["p_mean"][:], f["n_torn"][:]
     assert np.all(np.diff(p_mean[n_torn == 0]) < 0)           # suction grows until the first tear
+    # the liquid balance across every increment and tear (Newton to newton_tol: measured 4.2e-10 of the volume)
+    assert s["liquid_balance_error_max"] <= 1e-8 and s["torn_liquid_delivered_m3"] > 0
 
 
 @pytest.mark.yade

@@ -3,7 +3,9 @@
 Per accepted increment: a row of history.h5 (strain, stress [Pa], mean and minimum liquid pressure over
 the intact channels [Pa], p_c,max [Pa], torn count, iterations, residuals, halvings, energies [J], the
 largest overlap [m], volume residual, verified and pinned flags, the DEM steps of the accepted state's
-advance and its unbalanced force ratio [-] (NaN for a solver without DEM)), each grain's von Mises stress [Pa],
+advance and its unbalanced force ratio [-] (NaN for a solver without DEM), the liquid balance liquid_start,
+_volume, _compression, _faces, _delivered, _crack, _lost [m3] (FlowParticipant.liquid_balance; NaN without
+flow)), each grain's von Mises stress [Pa],
 the torn flags and the increment at which each channel tore; the ParaView time series
 (workflow/timeseries.py). At the end: Figs. 5-7 and the scene's summary figures.
 """
@@ -13,6 +15,29 @@ import numpy as np
 
 from ..output import box_axes, finish_plot
 from ..timeseries import TensileSeries
+
+
+LIQUID = ("start", "volume", "compression", "faces", "delivered", "crack", "lost")
+
+
+def liquid_columns(liquid: dict | None) -> dict:
+    """The history columns ``liquid_<name>`` [m3] of an increment's liquid balance (NaN without flow)."""
+    return {f"liquid_{k}": (np.nan if liquid is None else float(liquid[k])) for k in LIQUID}
+
+
+def liquid_summary(rows) -> dict:
+    """The run's liquid balance (coupled scenes): the largest per-increment error of
+    start = volume + compression + faces + crack + lost, relative to the start volume (film rule: the flow
+    solver's tolerance; dry rule: the liquid of the channels that closed too), and the torn liquid
+    delivered to the network, given to the crack and lost over the run [m3]."""
+    L = {k: np.array([r[f"liquid_{k}"] for r in rows], float) for k in LIQUID}
+    if not len(rows) or not np.all(np.isfinite(L["start"])):
+        return {}
+    rest = L["volume"] + L["compression"] + L["faces"] + L["crack"] + L["lost"]
+    return {"liquid_balance_error_max": float(np.max(np.abs(L["start"] - rest) / L["start"])),
+            "liquid_start_m3": float(L["start"][0]), "liquid_end_m3": float(L["volume"][-1]),
+            "torn_liquid_delivered_m3": float(L["delivered"].sum()), "liquid_to_crack_m3": float(L["crack"].sum()),
+            "torn_liquid_lost_m3": float(L["lost"].sum())}
 
 
 class TensileRecorder:
@@ -43,7 +68,8 @@ class TensileRecorder:
                       kinetic=st.kinetic_max, elastic=st.elastic, stress_y=st.stress(scene, 3) if self.stress_y else np.nan,
                       residuals=res.residuals, max_overlap=float(st.overlap.max()) if len(st.overlap) else 0.0,
                       volume_residual=res.volume_residual, verified=float(res.verified), pinned=float(res.pinned),
-                      limit_tears=res.limit_tears, unbalanced=mech.last_unbalanced, dem_steps=mech.last_dem_steps)
+                      limit_tears=res.limit_tears, unbalanced=mech.last_unbalanced, dem_steps=mech.last_dem_steps,
+                      **liquid_columns(res.liquid))
         self.tear_increment[res.torn & (self.tear_increment < 0)] = len(self.hist.rows) - 1
         self.vm_hist.append(mech.grain_von_mises(st, res.p_mech))
         self.torn_hist.append(res.torn.copy())
@@ -113,6 +139,7 @@ class TensileRecorder:
             "volume_residual_max": float(max((r["volume_residual"] for r in rows), default=0.0)),
             "pinned_increments": int(sum(1 for r in rows if r["pinned"])),
             "limit_tears": int(sum(r["limit_tears"] for r in rows)),
+            **liquid_summary(rows),
         }
         if case["scene"]["kind"] == "suction":
             summary["imposed_pressure_Pa"] = imposed
