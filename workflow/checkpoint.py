@@ -157,7 +157,7 @@ class Restart:
 def prepare_resume(case, rd) -> Restart:
     """Find the checkpoint to continue (the unfinished run first, then an interrupted or failed one)
     and make the run's work folder from it; CaseError with one line when there is none."""
-    from .rundir import PARTIAL
+    from .rundir import NESTED, PARTIAL
     candidates = []
     if (rd.work / DIR / "state.npz").is_file():
         candidates.append(rd.work)
@@ -184,7 +184,7 @@ def prepare_resume(case, rd) -> Restart:
     if src != rd.work:
         if rd.work.exists():
             shutil.rmtree(rd.work)
-        shutil.copytree(src, rd.work)
+        shutil.copytree(src, rd.work, ignore=lambda d, names: [n for n in NESTED if n in names] if Path(d) == src else [])
     for stale in ("traceback.txt",):
         (rd.work / stale).unlink(missing_ok=True)
     assert rd.work.name.endswith(PARTIAL)

@@ -348,12 +348,13 @@ def load_case(name_or_path: str | Path, overrides: list[str] | tuple = ()) -> Ca
 
 def case_hash(case: Case) -> str:
     """Identity of a resolved case: sha256 (16 hex digits) of its name and every value, less the [sweep]
-    and [accuracy] tables and output.directory, which say how and where a run is made, not what it
-    computes, and less scene.preset, whose values are already among the resolved ones."""
+    and [accuracy] tables, output.directory and output.keep_previous, which say how and where a run is
+    made and kept, not what it computes, and less scene.preset, whose values are already among the
+    resolved ones."""
     import hashlib
     import json
     data = {s: v for s, v in case.items() if s not in ("sweep", "accuracy")}
-    data["output"] = {k: v for k, v in data["output"].items() if k != "directory"}
+    data["output"] = {k: v for k, v in data["output"].items() if k not in ("directory", "keep_previous")}
     data["scene"] = {k: v for k, v in data["scene"].items() if k != "preset"}
     text = json.dumps({"name": case.name, "case": data}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]

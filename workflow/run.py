@@ -3,7 +3,8 @@
 A run writes into results/<case>.partial/ (summary.json with ``status = "running"`` from the start)
 and that folder replaces results/<case>/ when the run ends: ``ok``, ``failed`` (the error in the
 summary, everything written so far kept, exit 1) or ``interrupted`` (SIGTERM/SIGINT: the history so
-far, exit 128 + signal). workflow/rundir.py has the folders, the lock and the signals.
+far, exit 128 + signal); the finished run it replaces moves to results/<case>.previous/
+(``output.keep_previous``). workflow/rundir.py has the folders, the lock and the signals.
 """
 from __future__ import annotations
 
@@ -128,11 +129,12 @@ def _run(case: Case, rd: RunDir, resume: bool) -> dict:
             if modules is not None:
                 modules.close()
             summary["wall_s"] = time.perf_counter() - t0
+            summary["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")    # names it in <case>.previous/ later
             mono = case["coupling"]["scheme"] == "monolithic" and case["effects"]["deformation"]
             summary["solvers"] = {
                 "flow": ("monolithic" if mono else case["flow"]["solver"]) if case["effects"]["flow"] else None,
                 "mechanics": ("reference" if mono else case["mechanics"]["solver"]) if case["effects"]["deformation"] else None}
             write_json(out / "summary.json", summary)
             log.say(f"end case {case.name}: {summary['status']} in {summary['wall_s']:.2f} s -> {rd.final}")
-            rd.finish()
+            rd.finish(case["output"]["keep_previous"])
     return summary

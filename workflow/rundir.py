@@ -3,7 +3,17 @@
 Layout (under the results root, ``output.directory``):
 - ``<case>.partial/``  the run in progress writes here, and only here;
 - ``<case>/``          the last run that ended (ok, failed or interrupted): the partial folder is renamed
-  onto it when the run ends, so ``<case>/`` never mixes files of two runs;
+  onto it when the run ends, so ``<case>/`` never mixes files of two runs. The folders other commands
+  keep under it (NESTED: ``sweep/``, ``compare/``, ``accuracy/``; no run writes those names) belong to
+  the case, not to one run: they are moved into the new ``<case>/`` first and stay where they were;
+- ``<case>.previous/<stamp>_<hash>/``  the earlier finished runs that a later run of the case replaced
+  (``output.keep_previous`` of them, the oldest beyond that removed): ``<stamp>`` is the run's
+  ``finished`` time (else the mtime of its summary.json) as YYYYmmddTHHMMSS, ``<hash>`` the first 8
+  digits of its ``case_hash`` (else ``nohash``), ``-2``, ``-3``, ... added should two names meet.
+  Moved there with ``os.replace`` (the same file system: nothing is copied). A finished run is one
+  whose summary.json has a status other than ``running``; a folder with no summary.json, or one that
+  says ``running``, holds no finished run and is removed as before. Nothing reads ``.previous/``: every
+  reader opens ``<root>/<case>/`` by name, and a case may not be named ``*.partial`` or ``*.previous``;
 - ``.<case>.lock``     held (``fcntl.flock``) by the running coordinator, holding its pid. The kernel
   drops the lock when the process dies, even on SIGKILL, so a stale lock cannot block a new run.
 
@@ -26,11 +36,17 @@ import os
 import re
 import shutil
 import signal
+import time
+from datetime import datetime
 from pathlib import Path
 
 import numpy as np
 
 PARTIAL = ".partial"
+PREVIOUS = ".previous"
+# the folders of other commands under <case>/ (workflow/sweep.py, compare.py, accuracy.py): the case's, not a run's
+NESTED = ("sweep", "compare", "accuracy")
+_ARCHIVE = re.compile(r"^(\d{8}T\d{6})_([0-9a-f]{8}|nohash)(?:-(\d+))?$")
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.+-]*$")
 
 
@@ -55,7 +71,47 @@ def check_name(name: str) -> str | None:
         return "a case name may not be empty or only dots"
     if not _NAME.match(name):
         return "a case name is letters, digits and '_', '-', '+', '.', starting with a letter, digit or '_'"
+    for suffix in (PARTIAL, PREVIOUS):
+        if name.endswith(suffix):
+            return f"a case name may not end in {suffix!r} (the folders of a run in progress and of earlier runs)"
     return None
+
+
+def finished_summary(folder: Path) -> dict | None:
+    """The summary of the finished run in ``folder`` ({} when summary.json is there but unreadable:
+    kept, being unsure), or None when it holds none (no summary.json, or ``status = "running"``)."""
+    try:
+        s = json.loads((folder / "summary.json").read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError):
+        return {}
+    if not isinstance(s, dict):
+        return {}
+    return None if s.get("status") == "running" else s
+
+
+def archive_name(folder: Path, summary: dict) -> str:
+    """``<stamp>_<hash>`` of a finished run (module docstring), without the collision suffix."""
+    stamp = None
+    with contextlib.suppress(TypeError, ValueError):
+        stamp = datetime.strptime(summary.get("finished"), "%Y-%m-%dT%H:%M:%S%z").strftime("%Y%m%dT%H%M%S")
+    if stamp is None:
+        summary_file = folder / "summary.json"
+        mtime = (summary_file if summary_file.exists() else folder).stat().st_mtime
+        stamp = time.strftime("%Y%m%dT%H%M%S", time.localtime(mtime))
+    h = summary.get("case_hash")
+    tag = h[:8].lower() if isinstance(h, str) and re.fullmatch(r"[0-9a-fA-F]{8,}", h) else "nohash"
+    return f"{stamp}_{tag}"
+
+
+def archived(folder: Path) -> list[Path]:
+    """The archived runs in a ``<case>.previous/`` folder, oldest first (other entries are not ours)."""
+    if not folder.is_dir():
+        return []
+    found = [(m.group(1), int(m.group(3) or 1), p) for p in folder.iterdir()
+             if p.is_dir() and (m := _ARCHIVE.match(p.name))]
+    return [p for *_, p in sorted(found)]
 
 
 class RunDir:
@@ -69,6 +125,7 @@ class RunDir:
         self.name = name
         self.final = self.root / name
         self.work = self.root / (name + PARTIAL)
+        self.previous = self.root / (name + PREVIOUS)
         self.lock_path = self.root / f".{name}.lock"
         self._fd: int | None = None
 
@@ -106,15 +163,38 @@ class RunDir:
             shutil.rmtree(self.work)
         self.work.mkdir(parents=True)
 
-    def finish(self) -> Path:
-        """Replace ``<case>/`` by the work folder; returns the final folder."""
+    def finish(self, keep_previous: int) -> Path:
+        """Replace ``<case>/`` by the work folder, carrying NESTED over and archiving the finished run it
+        held under ``<case>.previous/`` (``keep_previous`` of them kept, 0: none); returns the final folder."""
         old = self.root / f".{self.name}.old-{os.getpid()}"
-        if self.final.exists():
-            os.replace(self.final, old)
+        if self.final.is_dir():
+            for sub in NESTED:
+                if (self.final / sub).exists() and not (self.work / sub).exists():
+                    os.replace(self.final / sub, self.work / sub)
+            done = finished_summary(self.final)
+            if done is not None and keep_previous > 0:
+                self.previous.mkdir(exist_ok=True)
+                base = self.previous / archive_name(self.final, done)
+                dest, n = base, 1
+                while dest.exists():
+                    n += 1
+                    dest = base.with_name(f"{base.name}-{n}")
+                os.replace(self.final, dest)
+            else:
+                os.replace(self.final, old)
         os.replace(self.work, self.final)
         if old.exists():
             shutil.rmtree(old, ignore_errors=True)
+        self.prune(keep_previous)
         return self.final
+
+    def prune(self, keep_previous: int) -> None:
+        """Remove the oldest archived runs beyond ``keep_previous`` (and ``<case>.previous/`` left empty)."""
+        runs = archived(self.previous)
+        for p in runs[:max(len(runs) - keep_previous, 0)]:
+            shutil.rmtree(p, ignore_errors=True)
+        with contextlib.suppress(OSError):
+            self.previous.rmdir()           # only when empty
 
 
 @contextlib.contextmanager

@@ -11,7 +11,7 @@ from .helpers import (final, history, owned_temp_dirs, partial, run, same_histor
                       wait_increments, children)
 
 pytestmark = [pytest.mark.yade, pytest.mark.freefem]
-TIMING = {"wall_s", "sm_wall_s", "pid", "started", "final_dir", "resumed_from_increment", "solvers_started"}
+TIMING = {"wall_s", "sm_wall_s", "pid", "started", "finished", "final_dir", "resumed_from_increment", "solvers_started"}
 
 
 @pytest.fixture(scope="module")
@@ -81,3 +81,27 @@ def test_resume_without_a_checkpoint_is_refused_in_one_line(tmp_path):
     assert r.stderr.strip() == (f"error: --resume: case gs094 has no checkpoint to continue (looked in {partial(tmp_path)} "
                                 f"and in {final(tmp_path)}, which must hold an interrupted or failed run; "
                                 f"output.checkpoint_every > 0 writes them)")
+
+
+def test_resuming_an_interrupted_run_keeps_it_in_previous_and_the_sweep_folder_in_place(tmp_path, reference):
+    p = start(tmp_path)
+    try:
+        wait_increments(tmp_path, p, 3)
+        p.send_signal(signal.SIGTERM)
+        p.communicate(timeout=30)
+    finally:
+        p.kill()
+    stopped = summary(final(tmp_path))
+    assert stopped["status"] == "interrupted"
+    (final(tmp_path) / "sweep").mkdir()                 # another command's folder under results/gs094/
+    (final(tmp_path) / "sweep" / "sweep.csv").write_text("rows")
+    r = run(tmp_path, resume=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert summary(final(tmp_path))["status"] == "ok"
+    assert same_history(history(final(tmp_path)), reference[0]) == []
+    assert (final(tmp_path) / "sweep" / "sweep.csv").read_text() == "rows"      # moved along, not copied
+    (kept,) = (tmp_path / "results" / "gs094.previous").iterdir()
+    stamp = re.sub(r"[-:]", "", stopped["finished"])[:15]
+    assert kept.name == f"{stamp}_{stopped['case_hash'][:8]}"
+    assert summary(kept) == stopped and not (kept / "sweep").exists()
+    assert len(history(kept)["strain"]) == stopped["increments"]

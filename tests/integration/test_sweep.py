@@ -2,7 +2,8 @@
 
 What is checked: the tables have one row per point (sweep.csv, seeds aggregated) and per run
 (points.csv), the aggregate is the mean and sample std of the runs' own summaries (to 1e-12 relative:
-the same floats, summed in another order), a rerun runs nothing, a point made to fail (zero inflow
+the same floats, summed in another order), a rerun runs nothing, a rerun of another resolved case keeps
+each earlier run in <run>/smoke.previous/ and its own rerun skips them all, a point made to fail (zero inflow
 flux: the permeability q mu L / dp is 0/0) is retried once and recorded with its reason while the
 others finish, and no socket of the sweep's processes listens on anything but 127.0.0.1.
 """
@@ -96,6 +97,12 @@ def test_a_2x2_sweep_tables_resume_and_loopback_only(tmp_results):
     assert _read(root / "sweep.csv") == rows
     changed = run_sweep("smoke", OVER, SET + ["solidification.n_steps=150"])   # another resolved case: all rerun
     assert changed["ran"] == 4
+    for d in root.glob("target_gs-*"):                  # each earlier finished run kept beside its successor
+        (kept,) = (d / "smoke.previous").iterdir()
+        old, new = (json.loads((f / "summary.json").read_text()) for f in (kept, d / "smoke"))
+        assert old["status"] == "ok" and kept.name.endswith("_" + old["case_hash"][:8])
+        assert old["case_hash"] != new["case_hash"] and (kept / "geometry.h5").is_file()
+    assert run_sweep("smoke", OVER, SET + ["solidification.n_steps=150"])["ran"] == 0   # resume reads smoke/ only
 
 
 @pytest.mark.freefem
