@@ -152,12 +152,23 @@ class FailureRule:
     call, "resolved"); ``torn_liquid`` the :class:`TornLiquid` component (None: "lost")."""
 
     def __init__(self, graph: ChannelGraph, gamma_cos: float, p_a: float, cascade_held: bool = False,
-                 torn_liquid: TornLiquid | None = None):
+                 torn_liquid: TornLiquid | None = None, deferred: bool = False, cluster_pressure: bool = False):
         self.graph = graph
         self.gamma_cos = gamma_cos
         self.p_a = p_a
         self.cascade_held = cascade_held
         self.torn_liquid = torn_liquid
+        self.deferred = deferred                  # failure.cascade = "next_increment"
+        self.cluster_pressure = cluster_pressure  # failure.criterion_pressure = "cluster"
+
+    def tested(self, pc: np.ndarray, deviation: np.ndarray) -> np.ndarray:
+        """The pressure the criterion tests [Pa]: the channel means ``pc``, or with criterion_pressure =
+        "cluster" their cluster means (pc less each channel's ``deviation`` from its cluster's mean)."""
+        return pc - deviation if self.cluster_pressure else pc
+
+    def limit_deviation(self, deviation: np.ndarray) -> np.ndarray:
+        """The deviations the capillary limit adds to the cluster pressures (none with "cluster")."""
+        return np.zeros_like(deviation) if self.cluster_pressure else deviation
 
     def apply(self, p: np.ndarray, half_width: np.ndarray, torn: np.ndarray) -> np.ndarray:
         """The torn set after the criterion on the channel pressures p [Pa] and half-widths [m]."""
@@ -197,4 +208,4 @@ def failure_rule(network, n_channels: int, failure, material) -> FailureRule:
         torn_liquid = TornLiquid(graph, np.bincount(network.tri_channel, weights=network.tri_area(),
                                                     minlength=n_channels))
     return FailureRule(graph, material.gamma_cos_theta, material.p_a, failure.cascade == "held_pressure",
-                       torn_liquid)
+                       torn_liquid, failure.cascade == "next_increment", failure.criterion_pressure == "cluster")

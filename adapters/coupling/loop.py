@@ -246,7 +246,9 @@ class IncrementLoop:
         mech.save()
         w_start = self.width.copy()
         torn = self.torn.copy()
-        wet_start = self.flow.wet(w_start, self.torn)
+        # the torn set whose liquid is gone (tears the last increment deferred deliver in this one)
+        torn_from = self.torn & ~self.deferred
+        wet_start = self.flow.wet(w_start, torn_from)
         lab, m = self.cl.clusters(w_start, torn)
         x = self.cl.cluster_mean(self.p_channel, lab, m)
         self.acc.start_increment()
@@ -273,7 +275,7 @@ class IncrementLoop:
                                        f"{st.kinetic_state:.3e} J > elastic {st.elastic:.3e} J at the end of the "
                                        f"increment)", n_new, "equilibrium")
             wdot = (st.width - w_start) / dt
-            inflow, delivered, to_crack = torn_inflow(self.failure, self.torn, torn, wet_start, w_start, dt)
+            inflow, delivered, to_crack = torn_inflow(self.failure, torn_from, torn, wet_start, w_start, dt)
             try:
                 pc, p_nodal = self.flow.solve(st.width, wdot, torn, dt, self.p_nodal, inflow)
             except FloatingPointError as exc:
@@ -312,12 +314,13 @@ class IncrementLoop:
                 # the capillary limit: below x_lim the first channel open to the air tears, so no iterate needs
                 # to go deeper; at or past it with the root still below (f > 0, unbalanced) there is no
                 # equilibrium with that channel intact: it tears now
-                x_lim = self.failure.first_tear_pressure(0.5 * st.width, torn, lab, m, self.p_dev)
+                dev = self.failure.limit_deviation(self.p_dev)
+                x_lim = self.failure.first_tear_pressure(0.5 * st.width, torn, lab, m, dev)
                 limited = (x <= x_lim) & (x - hx > 0) & ~balanced & ~verified
                 if limited.any():
                     # the failure rule on the pressures the mechanics carried plus the deviations of the last
                     # verified field (the flow's own deviations are not converged here)
-                    new = self.failure.limit_generation(x, lab, limited, self.p_dev, 0.5 * st.width, torn)
+                    new = self.failure.limit_generation(x, lab, limited, dev, 0.5 * st.width, torn)
                     if (new & ~torn).any():
                         n_tear = int((new & ~torn).sum())
                         n_new += n_tear
@@ -350,9 +353,16 @@ class IncrementLoop:
                 # beside -16 kPa neighbours in gs094's first increment)
                 lab_f = self.cl.extend_labels(lab, st.width, torn)
                 pc = np.where(lab_f >= 0, pc - self.cl.expand(hx, lab_f) + self.cl.expand(x, lab_f), pc)
+                deferred = np.zeros(self.C, dtype=bool)
                 if self.failure is not None:
-                    new = self.failure.apply(pc, 0.5 * st.width, torn)
-                    if (new & ~torn).any():
+                    new = self.failure.apply(self.failure.tested(pc, self.cl.deviations(pc, st.width, torn)),
+                                             0.5 * st.width, torn)
+                    if (new & ~torn).any() and self.failure.deferred:
+                        # failure.cascade = "next_increment": this increment stands as solved; the generation
+                        # is torn from the next one on (its liquid delivered there)
+                        n_new += int((new & ~torn).sum())
+                        deferred = new & ~torn
+                    elif (new & ~torn).any():
                         n_new += int((new & ~torn).sum())
                         torn = new
                         lab_new, m = self.cl.clusters(st.width, torn)
@@ -365,8 +375,11 @@ class IncrementLoop:
                         k = 0
                         continue
                 p_nodal = self.cl.shift_nodal(p_nodal, lab_f, x - hx)
-                liquid = self.flow.liquid_balance(dt, st.width, torn, w_start, self.torn, wet_start, delivered,
+                liquid = self.flow.liquid_balance(dt, st.width, torn, w_start, torn_from, wet_start, delivered,
                                                   to_crack)
+                if deferred.any():
+                    torn = torn | deferred
+                    pc = np.where(deferred, self.p_a, pc)
                 break
             if k >= self.cp.max_iterations:
                 raise CouplingDiverged(f"coupling did not converge in {k} iterations (last change "
@@ -374,6 +387,7 @@ class IncrementLoop:
                                        f"{vol_residuals[-1]:.3e})", n_new)
             x = x_new
         self.torn = torn
+        self.deferred = deferred
         self.width = st.width
         self.p_channel = pc
         self.p_nodal = p_nodal
@@ -438,13 +452,15 @@ def initial_interface(loop, ms, p_channel: float) -> None:
     loop.width = 2 * ms.channels.half_width.copy()
     loop.p_channel = np.full(loop.C, p_channel, dtype=float)
     loop.p_dev = np.zeros(loop.C)      # each channel's deviation from its cluster mean, last accepted field [Pa]
+    loop.deferred = np.zeros(loop.C, dtype=bool)   # torn at the end of the last increment, liquid not yet delivered
 
 
 def interface_state(loop) -> dict:
     """What a loop carries from one increment to the next: torn set, widths, channel and nodal pressures, the
     channel pressures' deviations from their cluster means."""
     return {"torn": loop.torn.copy(), "width": loop.width.copy(), "p_channel": loop.p_channel.copy(),
-            "p_nodal": None if loop.p_nodal is None else loop.p_nodal.copy(), "p_dev": loop.p_dev.copy()}
+            "p_nodal": None if loop.p_nodal is None else loop.p_nodal.copy(), "p_dev": loop.p_dev.copy(),
+            "deferred": loop.deferred.copy()}
 
 
 def restore_interface(loop, d: dict) -> None:
@@ -453,3 +469,4 @@ def restore_interface(loop, d: dict) -> None:
     loop.p_channel = np.array(d["p_channel"], dtype=float)
     loop.p_nodal = None if d["p_nodal"] is None else np.array(d["p_nodal"], dtype=float)
     loop.p_dev = np.array(d["p_dev"], dtype=float)
+    loop.deferred = np.array(d.get("deferred", np.zeros(len(loop.torn))), dtype=bool)

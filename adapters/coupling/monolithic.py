@@ -289,9 +289,11 @@ class MonolithicLoop:
         lab, m = self.cl.clusters(w_start, torn)
         q, p = q_start.copy(), self.p_nodal.copy()
         n_new, n_limit, total, errors = 0, 0, 0, []
-        wet_start = self.flow.wet(w_start, self.torn)
+        torn_from = self.torn & ~self.deferred     # (tears the last increment deferred deliver in this one)
+        wet_start = self.flow.wet(w_start, torn_from)
+        deferred = np.zeros(self.C, dtype=bool)
         while True:
-            self._inflow = torn_inflow(self.failure, self.torn, torn, wet_start, w_start, dt)
+            self._inflow = torn_inflow(self.failure, torn_from, torn, wet_start, w_start, dt)
             try:
                 q, p, its, be = self._solve_round(dt, torn, lab, m, w_start, q, p, q_start, t_end, L)
             except CouplingDiverged as exc:
@@ -305,14 +307,20 @@ class MonolithicLoop:
                 # below x_lim - step tears the generation that fails there (on x_lim - step plus the
                 # deviations of the last accepted field), not everything the deep root would tear
                 x = self.cl.cluster_mean(pc, lab, m)
-                x_lim = self.failure.first_tear_pressure(0.5 * w, torn, lab, m, self.p_dev)
+                dev = self.failure.limit_deviation(self.p_dev)
+                x_lim = self.failure.first_tear_pressure(0.5 * w, torn, lab, m, dev)
                 at = x_lim - limit_step(x_lim, self.p_a, self.cp)
                 limited = np.isfinite(x_lim) & (x < at)
                 if limited.any():
-                    new = self.failure.limit_generation(at, lab, limited, self.p_dev, 0.5 * w, torn)
+                    new = self.failure.limit_generation(at, lab, limited, dev, 0.5 * w, torn)
                     n_limit += int((new & ~torn).sum())
                 else:
-                    new = self.failure.apply(pc, 0.5 * w, torn)
+                    new = self.failure.apply(self.failure.tested(pc, self.cl.deviations(pc, w, torn)), 0.5 * w, torn)
+                    if (new & ~torn).any() and self.failure.deferred:
+                        # failure.cascade = "next_increment": torn from the next increment on
+                        n_new += int((new & ~torn).sum())
+                        deferred = new & ~torn
+                        break
                 if (new & ~torn).any():
                     n_new += int((new & ~torn).sum())
                     torn = new
@@ -321,8 +329,12 @@ class MonolithicLoop:
             break
         p_mech = cluster_load(self.flow.P, lab, m, self.cl.area, p, self.p_a)
         st = mech.accept(q, q_start, t_end, torn, p_mech, dt)
-        liquid = self.flow.liquid_balance(dt, w, torn, w_start, self.torn, wet_start, *self._inflow[1:],
+        liquid = self.flow.liquid_balance(dt, w, torn, w_start, torn_from, wet_start, *self._inflow[1:],
                                           last=self._final)
+        if deferred.any():
+            torn = torn | deferred
+            pc = np.where(deferred, self.p_a, pc)
+        self.deferred = deferred
         self.torn = torn
         self.width = st.width
         self.p_channel = pc

@@ -127,3 +127,47 @@ def test_the_network_s_liquid_balances_across_a_tear(scene, solver):
     bal, v_torn = tear_increment(ms, solver, "lost", 1e-4)
     assert bal["delivered"] == 0.0 and bal["lost"] == pytest.approx(v_torn, rel=1e-12)
     assert closes(bal) <= 1e-9
+
+
+def pull_to_first_tears(cascade: str):
+    """The 40-grain gs094 scene, monolithic (reference mechanics), increments of 2e-3 until the first
+    increment after the one that tore first; returns the increment results."""
+    from ..loops import TINY, monolithic, reference
+    case = load_case("gs094", TINY + ["mechanics.strain_increment=2e-3", f"failure.cascade={cascade}"])
+    ms = solidify(case)
+    loop = monolithic(case, ms, reference(case, ms))
+    dt = case["mechanics"]["strain_increment"] / case["mechanics"]["strain_rate"]
+    out = []
+    while len(out) < 30 and not (len(out) >= 2 and out[-2].torn.any()):
+        out.append(loop.step(dt))
+    return out
+
+
+def balance_holds(res) -> bool:
+    return closes(res.liquid) <= 1e-8
+
+
+def test_tears_deferred_to_the_next_increment_carry_their_liquid_until_then():
+    # resolved (default): the generation is torn inside the increment, so the increment's mechanics carried p_a
+    # there; next_increment: the increment stands as solved, its mechanics carried the liquid's suction on the
+    # channels it tears, and their liquid reaches the network in the next increment
+    now = pull_to_first_tears("resolved")
+    later = pull_to_first_tears("next_increment")
+    first = next(i for i, r in enumerate(now) if r.torn.any())
+    assert next(i for i, r in enumerate(later) if r.torn.any()) == first      # the same field tears first
+    r = now[first]
+    assert np.all(r.p_mech[r.torn] == 0.0) and r.liquid["delivered"] > 0
+    r = later[first]
+    assert np.all(r.p_mech[r.torn] < 0) and r.liquid["delivered"] == 0.0
+    assert later[first + 1].liquid["delivered"] > 0
+    assert all(balance_holds(r) for r in now + later)
+
+
+def test_the_cluster_criterion_tests_the_cluster_mean():
+    from adapters.failure import FailureRule
+    g = chain(3)
+    pc, dev = np.array([-10.0, -30.0, 1.0]), np.array([10.0, -10.0, 0.0])
+    assert np.array_equal(FailureRule(g, 1.0, 0.0).tested(pc, dev), pc)
+    on_cluster = FailureRule(g, 1.0, 0.0, cluster_pressure=True)
+    assert np.array_equal(on_cluster.tested(pc, dev), [-20.0, -20.0, 1.0])
+    assert not on_cluster.limit_deviation(dev).any()
