@@ -19,7 +19,7 @@ in the units of summary.json (Pa, strain [-]). Written under ``results/<case>/sw
 (one row per point: swept values except the seed, n, n_failed, n_peak_at_end, <y>_mean, <y>_std), ``points.csv`` (one
 row per run: values, status, attempts, reason of a failure, wall times, outputs), ``sweep.h5`` (per run a
 group with the values, status, outputs and the run's whole history.h5), ``sweep.json`` (timings),
-``sweep.log`` (a line per finished run) and the figure of ``sweep.figure`` (fig8.png, fig4.png).
+``sweep.log`` (a line per finished run) and the figure of ``sweep.figure`` (fig8.png, fig4.png, curves.png).
 
 Resume: a run whose directory holds summary.json with ``status = "ok"`` and the ``case_hash`` of the same
 resolved case (workflow.config.case_hash) is not run again. A failed run (non-zero exit, missing or
@@ -163,7 +163,7 @@ def plan(case_ref: str, over: str = "", overrides=()) -> Plan:
     keys = list(spec)
     short = [k.split(".", 1)[1] for k in keys]
     tags = [s if short.count(s) == 1 else k.replace(".", "-") for s, k in zip(short, keys)]
-    if base["sweep"]["figure"] != "none" and len([k for k in keys if k != SEED_KEY]) < 1:
+    if base["sweep"]["figure"] not in ("none", "curves") and len([k for k in keys if k != SEED_KEY]) < 1:
         raise CaseError(f"sweep.figure = {base['sweep']['figure']!r}: needs a swept key other than {SEED_KEY}")
     sw = base["sweep"]
     if sw["dashboard"]:
@@ -550,7 +550,51 @@ def _fig4(p: Plan, rows: list[dict]) -> None:
     plt.close(fig)
 
 
-FIGURES = {"fig8": _fig8, "fig4": _fig4}
+def _curves(p: Plan, rows: list[dict]) -> None:
+    """curves.png: the stress and the mean liquid pressure against strain of every finished run, one colour
+    per point (the swept values other than the seed), one line per seed; a dot at each run's first tear."""
+    import h5py
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    keys = [k for k in p.spec if k != SEED_KEY]
+    points: dict = {}
+    for r in p.runs:
+        points.setdefault(tuple(r.values.get(k) for k in keys), []).append(r)
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, (vals, runs) in enumerate(points.items()):
+        c = colours[i % len(colours)]
+        label = ", ".join(f"{k.split('.')[-1]} = {v}" for k, v in zip(keys, vals)) or p.case.name
+        drawn = 0
+        for r in runs:
+            hist = r.summary_path.parent / "history.h5"
+            if r.status not in ("ok", "skipped") or not hist.is_file():
+                continue
+            with h5py.File(hist, "r") as f:
+                eps, sig, pm, n_torn = f["strain"][:], f["stress"][:] / 1e6, f["p_mean"][:] / 1e6, f["n_torn"][:]
+            ax.plot(eps, sig, "-", color=c, lw=1.2, label=label if not drawn else None)
+            bx.plot(eps, pm - p.case["material"]["p_a"] / 1e6, "-", color=c, lw=1.2)
+            first = np.nonzero(n_torn > 0)[0]
+            if len(first):
+                ax.plot(eps[first[0]], sig[first[0]], "o", color=c, ms=4)
+            drawn += 1
+    seeds = len(p.spec.get(SEED_KEY, [p.case["geometry"]["seed"]]))
+    ax.set_xlabel("strain [-]")
+    ax.set_ylabel("stress [MPa]")
+    ax.set_title(f"{p.case.name}: every run ({seeds} seed(s) per point; dot = first tear)", fontsize=9)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    bx.set_xlabel("strain [-]")
+    bx.set_ylabel("mean liquid pressure - p_a [MPa]")
+    bx.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(p.root / "curves.png", dpi=120)
+    plt.close(fig)
+
+
+FIGURES = {"fig8": _fig8, "fig4": _fig4, "curves": _curves}
 
 
 def report(study, where: str) -> int:

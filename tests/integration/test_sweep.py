@@ -148,3 +148,18 @@ def test_the_command_line_reports_a_bad_swept_key_in_one_line(tmp_results, capsy
     assert err == ["error: geometry.n_grains = -1: out of range, allowed integer >= 2 and <= 200000"]
     assert not (tmp_results / "results" / "smoke" / "sweep").exists() or not any(
         (tmp_results / "results" / "smoke" / "sweep").iterdir())
+
+
+def test_a_variants_sweep_draws_every_run_s_curves(tmp_results):
+    # the post-initiation variants study of issue 14 in miniature: two torn-liquid rules on the 40-grain
+    # scene, monolithic (seconds), drawn by sweep.figure = curves
+    from ..loops import TINY
+    sets = [s for s in TINY if not s.startswith("output.")] + [
+        "output.png=false", "coupling.scheme=monolithic", "mechanics.strain_increment=2e-3",
+        "mechanics.max_strain=0.03", "sweep.workers=1", "sweep.figure=curves"]
+    out = run_sweep("gs094", "failure.torn_liquid=delivered,lost", sets)
+    assert out["ran"] == 2 and out["failed"] == 0
+    root = tmp_results / "results" / "gs094" / "sweep"
+    assert (root / "curves.png").stat().st_size > 10_000
+    points = _read(root / "points.csv")
+    assert {p["failure.torn_liquid"] for p in points} == {"delivered", "lost"}
