@@ -129,7 +129,7 @@ def box_axes(ax, box, title: str) -> None:
     ax.set_xlabel("x [um]")
     ax.set_ylabel("y [um]")
     ax.set_zlabel("z [um]")
-    ax.set_title(title)
+    ax.set_title(title, fontsize=10)
 
 
 def finish_plot(fig, ax, path, xlabel: str, ylabel: str, title: str) -> None:

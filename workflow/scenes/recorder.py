@@ -229,8 +229,11 @@ class History:
 
 
 def _fig7(out, ms, hist, vm, torn, case):
-    """Fig. 7: von Mises stress of the grains on the channel network, torn channels white, at three
-    strains: (a) the last increment before the first tear (or mid-test), (b) sigma_max, (c) the end."""
+    """Fig. 7: von Mises stress of the grains on the channel network, torn channels white, at the paper's
+    three states: (a) the last increment before the first tear, (b) during propagation (the increment
+    halfway in strain between the first tear and sigma_max; the first tear itself when sigma_max comes
+    no later than one increment after it), (c) sigma_max. Without any tear: (a) mid-test, (b) sigma_max,
+    (c) the end."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -240,8 +243,16 @@ def _fig7(out, ms, hist, vm, torn, case):
     stress = np.array([r["stress"] for r in hist.rows])
     strain = np.array([r["strain"] for r in hist.rows])
     n_torn = torn.sum(axis=1)
-    first = int(np.argmax(n_torn > 0)) if n_torn.any() else len(stress) // 2
-    picks = [("a", max(first - 1, 0)), ("b", int(np.argmax(stress))), ("c", len(stress) - 1)]
+    peak = int(np.argmax(stress))
+    if n_torn.any():
+        first = int(np.argmax(n_torn > 0))
+        during = first
+        if peak > first + 1:
+            during = int(np.argmin(np.abs(strain - 0.5 * (strain[first] + strain[peak]))))
+        picks = [("a, before the first tear", max(first - 1, 0)), ("b, propagation", during),
+                 ("c, sigma_max", peak)]
+    else:
+        picks = [("a", len(stress) // 2), ("b, sigma_max", peak), ("c, end", len(stress) - 1)]
     net = ms.network
     pairs = ms.tess.facet_grains[ms.channels.facet]
     tri = net.points[net.triangles] * 1e6
@@ -256,7 +267,7 @@ def _fig7(out, ms, hist, vm, torn, case):
         fc = cm(norm(ch_vm[net.tri_channel]))
         fc[torn[i][net.tri_channel]] = (1, 1, 1, 1)
         ax.add_collection3d(Poly3DCollection(tri, facecolors=fc, edgecolors="none"))
-        box_axes(ax, box / 1e6, f"({label}) strain {strain[i]:.4f}, {stress[i] / 1e6:.2f} MPa, {int(n_torn[i])} torn")
+        box_axes(ax, box / 1e6, f"({label})\nstrain {strain[i]:.4f}, {stress[i] / 1e6:.2f} MPa, {int(n_torn[i])} torn")
     sm = plt.cm.ScalarMappable(norm=norm, cmap=cm)
     fig.colorbar(sm, ax=fig.axes, shrink=0.6, label="von Mises stress of the grains [MPa]")
     fig.suptitle(f"Von Mises stress and torn channels (white), {case.name}")
