@@ -13,7 +13,9 @@ iterating on every channel pressure is not smooth enough to converge; on cluster
 One increment dt:
   save mechanics state; x_0 = cluster pressures of the last increment; a fresh per-cluster Bracket
   repeat: restore state, mechanics.advance(x_k) -> w, wdot (YADE settles the grains if they end moving)
-          flow: div(2h^3/(3 mu) grad p) = wdot + (2h/K_l)(p - p_start)/dt on intact wet channels,
+          flow: div(2h^3/(3 mu) grad p) = wdot - q + (2h/K_l)(p - p_start)/dt on intact wet channels
+                (q [m/s]: the liquid of the channels torn in this increment, delivered to their intact
+                neighbours, failure.torn_liquid = "delivered"; adapters/failure.py),
                 p <= p_a on the crack front (nodes shared with torn channels: liquid expelled into the crack)
           H(x_k) = area-weighted mean of p over each cluster; the bracket learns the sign of x_k - H(x_k)
           x_{k+1} = bracket.safeguard(accelerator(x_k, H(x_k)))
@@ -29,6 +31,8 @@ One increment dt:
             generation tears there (limit tears) and a new round starts
           verified -> failure rule on the verified field (one generation of tears by default): new tears
               change the operator: the accelerator forgets, a new round starts with them; none -> accept
+              (failure.cascade = "next_increment": accept, the generation torn from the next increment on);
+              the accepted increment's liquid balance (FlowParticipant.liquid_balance) goes with it
 An increment that does not converge within coupling.max_iterations, or is not quasi-static, is retried
 with dt/2 (the same DEM step count), up to coupling.max_halvings times, then the run stops with
 CouplingDiverged. Without flow the channel pressure is the imposed one (suction scene) or p_a (dry
