@@ -197,6 +197,21 @@ class RunDir:
             self.previous.rmdir()           # only when empty
 
 
+# The coordinator's signal state (main thread only): whether interrupts_raise is on, the signal that
+# fired, how deep the signals_deferred blocks are nested, and a signal held back by them.
+_SIG = {"active": False, "fired": None, "defer": 0, "pending": None}
+
+
+def _on_signal(signum, frame):
+    if _SIG["fired"] is not None:
+        return                              # already ending: let the clean-up finish
+    if _SIG["defer"]:
+        _SIG["pending"] = signum            # raised when the outermost deferred block ends
+        return
+    _SIG["fired"] = signum
+    raise Interrupted(signum)
+
+
 @contextlib.contextmanager
 def interrupts_raise():
     """SIGTERM/SIGINT -> :class:`Interrupted` raised once in the main thread, for the ``with`` body."""
@@ -204,35 +219,45 @@ def interrupts_raise():
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    fired = []
-
-    def handler(signum, frame):
-        if fired:
-            return                          # already ending: let the clean-up finish
-        fired.append(signum)
-        raise Interrupted(signum)
-
-    old = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
+    _SIG.update(active=True, fired=None, defer=0, pending=None)
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
         yield
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        _SIG.update(active=False, fired=None, defer=0, pending=None)
 
 
-@contextlib.contextmanager
-def signals_deferred():
-    """Hold SIGTERM/SIGINT while the body runs (a checkpoint or the final rename is not cut in half)."""
-    import threading
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    sigs = {signal.SIGTERM, signal.SIGINT}
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, sigs)
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+class signals_deferred:
+    """Hold SIGTERM/SIGINT while the body runs (a checkpoint or the final rename is not cut in half).
+
+    Blocking the signals in the main thread (pthread_sigmask) is not enough: the kernel hands a
+    process-directed signal to any thread that does not block it (the watchdog's timers, for one), and
+    Python then runs the handler in the main thread, inside the body. So the handler itself holds the
+    signal back while a deferred block is open, and the outermost block raises :class:`Interrupted` when
+    it ends normally (when it ends by an exception, that exception is already ending the run)."""
+
+    def __enter__(self):
+        import threading
+        self.main = threading.current_thread() is threading.main_thread()
+        if self.main:
+            self.old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM, signal.SIGINT})
+            _SIG["defer"] += 1
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if not self.main:
+            return False
+        _SIG["defer"] -= 1
+        signal.pthread_sigmask(signal.SIG_SETMASK, self.old)     # a signal blocked so far arrives here
+        pending = _SIG["pending"]
+        if _SIG["defer"] == 0 and pending is not None:
+            _SIG["pending"] = None
+            if exc_type is None and _SIG["active"] and _SIG["fired"] is None:
+                _SIG["fired"] = pending
+                raise Interrupted(pending)
+        return False
 
 
 # --- strict JSON ------------------------------------------------------------------------------------

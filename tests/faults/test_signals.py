@@ -71,10 +71,13 @@ def test_a_stopped_solver_ends_the_run_with_solver_timeout(tmp_path, solver, cal
 
 def test_a_second_run_of_a_running_case_is_refused_with_the_first_ones_pid(tmp_path):
     from .helpers import run
-    p = start(tmp_path)
+    # 30 increments (~15 s): the first run must still be running when the second one starts, also on a
+    # loaded machine (the 6 of the tiny scene could end before the second coordinator had imported)
+    longer = ["mechanics.max_strain=0.03"]
+    p = start(tmp_path, longer)
     try:
         wait_increments(tmp_path, p, 1)
-        second = run(tmp_path)
+        second = run(tmp_path, longer)
         p.send_signal(signal.SIGTERM)
         p.communicate(timeout=30)
     finally:

@@ -156,3 +156,27 @@ def test_keep_previous_is_validated_and_not_part_of_the_case_hash():
         with pytest.raises(CaseError, match=f"output.keep_previous = .*{words}"):
             load_case("smoke", [f"output.keep_previous={bad}"])
     assert case_hash(load_case("smoke", ["output.keep_previous=0"])) == case_hash(load_case("smoke"))
+
+
+def test_a_signal_that_reaches_another_thread_waits_for_the_deferred_block_to_end():
+    # the kernel hands a process-directed SIGTERM to any thread that does not block it (the watchdog's
+    # timers); Python then runs the handler in the main thread, inside the block: the block must still
+    # finish (the final rename) and the run end as interrupted after it
+    import signal
+    import threading
+    import time
+
+    from workflow.rundir import Interrupted, interrupts_raise, signals_deferred
+    done = []
+    with pytest.raises(Interrupted):
+        with interrupts_raise():
+            # started before the block, the thread does not inherit the block's signal mask
+            t = threading.Thread(target=time.sleep, args=(0.3,))
+            t.start()
+            with signals_deferred():
+                signal.pthread_kill(t.ident, signal.SIGTERM)
+                time.sleep(0.1)                  # the handler runs in the main thread during this
+                done.append("body finished")
+            done.append("after the block")       # not reached: the held signal is raised at the block's end
+    t.join()
+    assert done == ["body finished"]
