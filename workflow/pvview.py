@@ -8,9 +8,10 @@ Copied into every tensile run folder as ``view.py``. Run it with ParaView's Pyth
 It opens ``grains.xdmf`` and ``channels.xdmf`` (temporal collections, time = strain) side by side with
 one camera: left the grains coloured by their von Mises stress [MPa] (cell data von_mises_Pa), right
 the intact channels coloured by the liquid pressure [MPa] (point data pressure_Pa) with the torn
-channels white, as in the paper's Fig. 7. It saves ``fig7a.png`` (the step before the first tear),
-``fig7b.png`` (sigma_max; the first tear when sigma_max is the step before it) and ``fig7c.png``
-(the end) next to itself; a series without these steps
+channels white, as in the paper's Fig. 7. It saves the paper's three states next to itself: ``fig7a.png``
+(the step before the first tear), ``fig7b.png`` (propagation: halfway in strain between the first tear
+and sigma_max; the first tear when no step lies between) and ``fig7c.png`` (sigma_max); a series without
+these steps
 (a run killed early) gives its first, middle and last steps instead. Only ParaView's own modules
 are used (paraview.simple; tested with ParaView 5.11).
 """
@@ -22,7 +23,7 @@ from paraview.simple import (ColorBy, CreateRenderView, CreateLayout, GetAnimati
                              GetScalarBar, Hide, OpenDataFile, Render, SaveScreenshot, Show, Text, Threshold)
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-STATES = (("a", "before the first tear"), ("b", "sigma_max"), ("c", "end"))
+STATES = (("a", "before the first tear"), ("b", "propagation"), ("c", "sigma_max"))
 SIZE = (1400, 600)
 
 
@@ -37,13 +38,13 @@ def steps():
 
 
 def fig7_times(all_steps):
-    """(letter, strain, what) of the three states; when sigma_max is the step before the first tear,
-    (b) is the first tear instead, so that the three pictures differ."""
+    """(letter, strain, what) of the three states; without a propagation step (sigma_max at, before or
+    one increment after the first tear), (b) is the first tear."""
     def find(label):    # a step's name is "strain 0.01500 (why, why, ...)"
         hit = [t for t, name in all_steps if label in name[name.find("(") + 1:name.rfind(")")].split(", ")]
         return hit[0] if hit else None
     picks = [(letter, find(label), label) for letter, label in STATES]
-    if picks[1][1] is not None and picks[1][1] == picks[0][1] and find("first tear") is not None:
+    if picks[1][1] is None and find("first tear") is not None:
         picks[1] = ("b", find("first tear"), "first tear")
     if any(t is None for _, t, _ in picks):
         ts = [t for t, _ in all_steps]

@@ -227,8 +227,11 @@ class TensileSeries:
     """What a tensile run writes into its series, increment by increment.
 
     Steps: the start; the first increment at or past each ``output.fields_at_strains``; the increment
-    before the first tear and the first tear; sigma_max (written at the end, when it is known) and the
-    end. Those three of Fig. 7 - before the first tear, sigma_max, the end - are what view.py draws.
+    before the first tear and the first tear; sigma_max and the propagation state (both written at the
+    end, when they are known: the increment halfway in strain between the first tear and sigma_max, of
+    those strictly between, :func:`propagation_index`) and the end. The paper's three states of Fig. 7 -
+    before the first tear, propagation (the first tear when nothing lies between), sigma_max - are what
+    view.py draws.
     """
 
     def __init__(self, out: Path, ms, mech, loop, case):
@@ -240,6 +243,7 @@ class TensileSeries:
         self.at_max = None        # the increment of the largest stress so far
         self.sigma_max = -np.inf
         self.torn_seen = False
+        self.after_tear = []      # the increments from the first tear on (the propagation state is one)
         write_view_script(Path(out) / "view.py")
         N = len(ms.tess.nuclei)
         self.series.write(0.0, 0.0, "start", np.zeros((N, 3)), np.broadcast_to(np.eye(3), (N, 3, 3)),
@@ -270,12 +274,31 @@ class TensileSeries:
             self._write(snap, "output.fields_at_strains")
         if sigma > self.sigma_max:
             self.sigma_max, self.at_max = sigma, snap
+        if self.torn_seen:
+            self.after_tear.append(snap)
         self.prev = snap
 
     def finish(self, res, von_mises) -> None:
         if self.at_max is not None:
             self._write(self.at_max, "sigma_max")
+        strains = [s["strain"] for s in self.after_tear]
+        if self.at_max is not None and strains:
+            k = propagation_index(strains, self.at_max["strain"])
+            if k is not None:
+                self._write(self.after_tear[k], "propagation")
         self._write(self.snapshot(res, von_mises), "end")
+
+
+def propagation_index(strains, strain_at_max: float):
+    """Of the increments from the first tear on (their ``strains``, the first tear first), the one halfway
+    in strain between the first tear and sigma_max, among those strictly between the two; None when none
+    lies between (sigma_max at, before or one increment after the first tear)."""
+    s = np.asarray(strains, float)
+    between = np.nonzero((s > s[0] + 1e-15) & (s < strain_at_max - 1e-15))[0]
+    if not len(between):
+        return None
+    mid = 0.5 * (s[0] + strain_at_max)
+    return int(between[np.argmin(np.abs(s[between] - mid))])
 
 
 def write_view_script(path: Path) -> None:

@@ -47,12 +47,19 @@ def read_series(path):
 
 def expected_strains(hist, fields):
     """The strains the series must hold, from history.h5 alone: 0, the first increment at or past
-    each requested strain, the increment before the first tear, the first tear, sigma_max, the end."""
+    each requested strain, the increment before the first tear, the first tear, sigma_max, the
+    propagation state (halfway in strain between the first tear and sigma_max, of the increments
+    strictly between), the end."""
     eps, n_torn = hist["strain"], hist["n_torn"]
-    out = {0.0, float(eps[np.argmax(hist["stress"])]), float(eps[-1])}
+    peak = int(np.argmax(hist["stress"]))
+    out = {0.0, float(eps[peak]), float(eps[-1])}
     out |= {float(eps[np.argmax(eps >= f - 1e-12)]) for f in fields}
     first = int(np.argmax(n_torn > 0))
     out |= {float(eps[first]), float(eps[first - 1])}
+    between = [i for i in range(first + 1, peak)]
+    if between:
+        mid = 0.5 * (eps[first] + eps[peak])
+        out.add(float(eps[min(between, key=lambda i: abs(eps[i] - mid))]))
     return sorted(out)
 
 

@@ -245,10 +245,10 @@ def _fig7(out, ms, hist, vm, torn, case):
     n_torn = torn.sum(axis=1)
     peak = int(np.argmax(stress))
     if n_torn.any():
+        from ..timeseries import propagation_index
         first = int(np.argmax(n_torn > 0))
-        during = first
-        if peak > first + 1:
-            during = int(np.argmin(np.abs(strain - 0.5 * (strain[first] + strain[peak]))))
+        k = propagation_index(strain[first:], strain[peak])
+        during = first if k is None else first + k
         picks = [("a, before the first tear", max(first - 1, 0)), ("b, propagation", during),
                  ("c, sigma_max", peak)]
     else:
