@@ -17,13 +17,15 @@ def _scipy(network, box, **kw):
 
 
 SOLVERS = {"freefem": _freefem, "scipy": _scipy}
-# flow.linear_solver = "auto": FreeFEM factorises (UMFPACK); its Jacobi-preconditioned CG stops on a backward
-# error that cannot see the uniform part of a closed network's pressure, which only the compressibility
-# term fixes (measured: the network's liquid balance off by up to 4.5e-4 of its volume per increment at
-# rtol 1e-10, against 1e-9 factorised, and the factorisation costs the same: 15 / 17 ms at 100 grains,
-# 0.26 / 0.23 s at 1000, `make bench BENCH=flow`); scipy's AMG-CG resolves that mode (2e-9), and SuperLU
-# fills in at large networks, so scipy iterates
-AUTO_LINEAR = {"freefem": "direct", "scipy": "cg"}
+# flow.linear_solver = "auto": FreeFEM factorises (UMFPACK) a problem with no pressure face
+# (FreeFemFlow.factorises) and iterates otherwise. Its Jacobi-preconditioned CG stops on a backward error
+# that cannot see the uniform part of a closed network's pressure, which only the compressibility term
+# fixes: the network's liquid balance was off by up to 4.5e-4 of its volume per increment at rtol 1e-10,
+# against 1e-9 factorised. The factorisation costs the same up to 1000 grains (15 / 17 ms at 100, 0.26 /
+# 0.23 s at 1000) but 4x the CG at 8000 (26.6 / 6.2 s, a steady permeability problem, machine loaded;
+# `make bench BENCH=flow`), where a pressure face fixes the mode and CG is as good. scipy's AMG-CG resolves
+# the mode (2e-9), and SuperLU fills in at large networks, so scipy iterates.
+AUTO_LINEAR = {"freefem": "auto", "scipy": "cg"}
 
 
 def make_flow_solver(name: str, network, box, linear_solver: str = "auto", rtol: float = 1e-12) -> FlowSolver:

@@ -37,6 +37,16 @@ def _arr(a) -> bytes:
     return struct.pack("=q", a.size) + a.tobytes()
 
 
+def factorises(linear_solver: str, bc_type) -> bool:
+    """Whether FreeFEM solves a problem with the face conditions ``bc_type`` by UMFPACK: "direct" always;
+    "auto" when no box face imposes a pressure, so that only the compressibility (or held nodes) fixes the
+    uniform part of the pressure, which the Jacobi CG's backward-error stop cannot see
+    (adapters/flow/__init__.py); "cg" never."""
+    if linear_solver == "auto":
+        return "pressure" not in tuple(bc_type)
+    return linear_solver == "direct"
+
+
 class FreeFemFlow(FlowSolver):
     name = "freefem"
 
@@ -64,7 +74,7 @@ class FreeFemFlow(FlowSolver):
         return self._request(problem, 2.0)
 
     def _request(self, problem: FlowProblem, command: float) -> np.ndarray:
-        direct = 1.0 if self.linear_solver == "direct" else 0.0
+        direct = 1.0 if factorises(self.linear_solver, problem.bc_type) else 0.0
         shrink = problem.v_star is not None      # the shrinkage array is sent, and assembled, only then
         msg = b"".join([
             struct.pack("=d", command),

@@ -171,3 +171,11 @@ def test_the_cluster_criterion_tests_the_cluster_mean():
     on_cluster = FailureRule(g, 1.0, 0.0, cluster_pressure=True)
     assert np.array_equal(on_cluster.tested(pc, dev), [-20.0, -20.0, 1.0])
     assert not on_cluster.limit_deviation(dev).any()
+
+
+def test_freefem_auto_factorises_only_where_no_face_fixes_the_pressure():
+    from adapters.flow.freefem import factorises
+    closed = ("closed",) * 6
+    fed = ("flux", "pressure", "closed", "closed", "closed", "closed")
+    assert factorises("auto", closed) and not factorises("auto", fed)
+    assert factorises("direct", fed) and not factorises("cg", closed)
