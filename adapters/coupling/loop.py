@@ -359,8 +359,8 @@ class IncrementLoop:
                 pc = np.where(lab_f >= 0, pc - self.cl.expand(hx, lab_f) + self.cl.expand(x, lab_f), pc)
                 deferred = np.zeros(self.C, dtype=bool)
                 if self.failure is not None:
-                    new = self.failure.apply(self.failure.tested(pc, self.cl.deviations(pc, st.width, torn)),
-                                             0.5 * st.width, torn)
+                    dev = self.cl.deviations(pc, st.width, torn) if self.failure.cluster_pressure else 0.0
+                    new = self.failure.apply(self.failure.tested(pc, dev), 0.5 * st.width, torn)
                     if (new & ~torn).any() and self.failure.deferred:
                         # failure.cascade = "next_increment": this increment stands as solved; the generation
                         # is torn from the next one on (its liquid delivered there)

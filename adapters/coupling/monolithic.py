@@ -315,7 +315,8 @@ class MonolithicLoop:
                     new = self.failure.limit_generation(at, lab, limited, dev, 0.5 * w, torn)
                     n_limit += int((new & ~torn).sum())
                 else:
-                    new = self.failure.apply(self.failure.tested(pc, self.cl.deviations(pc, w, torn)), 0.5 * w, torn)
+                    dev = self.cl.deviations(pc, w, torn) if self.failure.cluster_pressure else 0.0
+                    new = self.failure.apply(self.failure.tested(pc, dev), 0.5 * w, torn)
                     if (new & ~torn).any() and self.failure.deferred:
                         # failure.cascade = "next_increment": torn from the next increment on
                         n_new += int((new & ~torn).sum())
