@@ -8,6 +8,7 @@
 #   make fig4                                     Fig. 4: K Ss^2 against gs with Carman-Kozeny
 #   make fig8                                     Fig. 8: sigma_max against gs (coupled runs, minutes)
 #   make compare CASE=gs094                       partitioned against the monolithic reference -> results/<CASE>/compare/
+#   make cooling CASE=gs094_cooling               a tensile test while cooling against its isothermal twin -> results/<CASE>/cooling/
 #   make accuracy CASE=gs094 [SET=...] [KNOBS="key ..."] [WORKERS=n]
 #                                                 each knob of accuracy.knobs alone, errors and Pareto figures -> results/<CASE>/accuracy/
 #   PRESET=quick|paper|reference                  with case, check, sweep, compare, accuracy: cases/presets/<PRESET>.toml over the case
@@ -29,7 +30,7 @@ SET_P = $(strip $(SET) $(if $(strip $(PRESET)),scene.preset=$(PRESET)))
 SWEEP_SET = $(strip $(SET_P) $(if $(strip $(WORKERS)),sweep.workers=$(WORKERS)) $(if $(strip $(SCHEDULER)),sweep.scheduler=\"$(SCHEDULER)\"))
 RESUME ?=
 
-.PHONY: setup system venv case check test test-slow bench sweep fig4 fig8 compare accuracy mutate clean
+.PHONY: setup system venv case check test test-slow bench sweep fig4 fig8 compare cooling accuracy mutate clean
 
 setup: system venv
 
@@ -71,6 +72,9 @@ fig4 fig8: setup
 
 compare: setup
 	$(PY) -m workflow compare $(CASE) $(if $(SET_P),--set $(SET_P))
+
+cooling: setup
+	$(PY) -m workflow cooling $(CASE) $(if $(SET_P),--set $(SET_P))
 
 accuracy: setup
 	$(PY) -m workflow accuracy $(CASE) $(if $(SWEEP_SET),--set $(SWEEP_SET)) $(if $(strip $(KNOBS)),--knobs $(KNOBS))

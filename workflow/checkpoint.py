@@ -85,7 +85,7 @@ def mechanics_state(mech, folder: Path) -> dict:
     if mech.name == "yade":
         return mech.dump(folder / "yade.bin")
     if mech.name == "reference":
-        return {"q": mech.q, "shift": mech.shift, "torn": mech.torn, "time": mech.time}
+        return {"q": mech.q, "shift": mech.shift, "torn": mech.torn, "time": mech.time, "h0": mech.h0}
     raise CaseError(f"output.checkpoint_every: the {mech.name} mechanics has no checkpoint, set it to 0")
 
 
@@ -95,6 +95,7 @@ def restore_mechanics(mech, folder: Path, d: dict) -> None:
     else:
         mech.q, mech.shift = np.array(d["q"]), np.array(d["shift"])
         mech.torn, mech.time = np.array(d["torn"], dtype=bool), float(d["time"])
+        mech.set_half_width(np.array(d["h0"], dtype=float))
 
 
 def result_to_dict(res) -> dict:

@@ -1,4 +1,4 @@
-"""The command line: ``python -m workflow run|check|sweep|fig4|fig8|compare|accuracy`` (the Makefile's targets).
+"""The command line: ``python -m workflow run|check|sweep|fig4|fig8|compare|cooling|accuracy`` (the Makefile's targets).
 
 Exit codes: 0 done, 1 a run that failed (its summary.json and run.log say why), 2 a case that cannot
 run (one line on stderr naming the key), 128 + the signal for an interrupted run.
@@ -37,6 +37,10 @@ def main(argv: list[str] | None = None) -> int:
     cmp_ = sub.add_parser("compare", help="run a coupled case partitioned and monolithic -> results/<CASE>/compare/")
     cmp_.add_argument("case")
     cmp_.add_argument("--set", dest="overrides", nargs="*", default=[])
+    coo = sub.add_parser("cooling", help="run a tensile case while cooling and its isothermal twin -> "
+                                         "results/<CASE>/cooling/ (the two terms of the pressure drop)")
+    coo.add_argument("case")
+    coo.add_argument("--set", dest="overrides", nargs="*", default=[])
     acc = sub.add_parser("accuracy", help="each knob of accuracy.knobs varied alone, errors against the reference and "
                                           "Pareto figures -> results/<CASE>/accuracy/ (docs/accuracy.md)")
     acc.add_argument("case")
@@ -52,6 +56,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "compare":
         from .compare import main as compare
         return compare(args.case, split_overrides(args.overrides))
+    if args.cmd == "cooling":
+        from .cooling import main as cooling
+        return cooling(args.case, split_overrides(args.overrides))
     try:
         if args.cmd == "fig4":
             from .fig4 import main as fig4

@@ -277,6 +277,15 @@ def _check_consistency(case: Case) -> None:
         raise CaseError("effects.shrinkage = true: the 2 beta v* source needs effects.solidification = true (v* is the "
                         "speed of the cooling) and effects.flow = true")
     kind = case["scene"]["kind"]
+    if kind == "tensile" and eff["solidification"]:
+        if eff["flow"] and case["coupling"]["scheme"] != "partitioned":
+            raise CaseError(f"coupling.scheme = {case['coupling']['scheme']!r}: solidification during the test "
+                            f"(effects.solidification) is implemented in the partitioned loop only, allowed value "
+                            f"is 'partitioned'")
+        if mech["grain_model"] != "lumped":
+            raise CaseError(f"mechanics.grain_model = {mech['grain_model']!r}: solidification during the test "
+                            f"(effects.solidification) is implemented for the lumped grain model only, allowed "
+                            f"value is 'lumped'")
     if kind == "feeding":
         if case["flow"]["closed_channels"] != "dry":
             raise CaseError(f"flow.closed_channels = {case['flow']['closed_channels']!r}: the feeding scene's channels "

@@ -8,8 +8,9 @@ actually started (every summary records it), ``assembled`` every component in th
 ``mechanics:<solver>``, ``viscoplasticity`` (the Ludwik relaxation of the mechanics), ``flow:<solver>``,
 ``flow participant``, ``shrinkage`` (the 2 beta v* source of the participant's increment problems, only
 with effects.shrinkage), ``failure rule``, ``compressibility`` (the (2h/K_l) dp/dt term of the participant's
-increment problems; a permeability scene solves the steady problem) and the loop (``partitioned loop`` /
-``monolithic loop``).
+increment problems; a permeability scene solves the steady problem), ``solidification`` (a tensile test
+with effects.solidification: the widths and v* advance with the cooling, adapters/coupling/solidifying.py)
+and the loop (``partitioned loop`` / ``monolithic loop``).
 With ``coupling.scheme = "monolithic"`` the mechanics is the in-process reference model whatever
 ``mechanics.solver`` says, and a coupled scene solves the flow inside its Newton system: no flow
 solver is started for it (its participant only assembles).
@@ -104,9 +105,15 @@ class Modules:
         ``coupling.scheme = "monolithic"``, else the partitioned loop (without flow: the channels carry
         ``imposed_pressure`` or p_a)."""
         s = self.settings
+        path = self.cooling() if s.effects.solidification else None      # (refused past T_eut before any solver)
         mech = self.mechanics()
         flow = self.flow() if s.effects.flow else None
         failure = self.failure()
+        solid = None
+        if path is not None:
+            from adapters.coupling.solidifying import SolidifyingChannels
+            solid = SolidifyingChannels(path, mech, flow, s.material.beta)
+            self.assembled.append("solidification")
         if flow is not None and s.effects.compressibility:
             self.assembled.append("compressibility")         # the participant's increment problems have it
         if self.monolithic and flow is not None:
@@ -116,7 +123,27 @@ class Modules:
         from adapters.coupling import IncrementLoop
         self.assembled.append("partitioned loop")
         return IncrementLoop(s.coupling, s.material, self.ms, mech, flow, failure, s.mechanics.ke_ratio_max,
-                             imposed_pressure=imposed_pressure)
+                             imposed_pressure=imposed_pressure, solid=solid)
+
+    def cooling(self):
+        """The microstructure's solidification path in time (workflow/solidification/cooling.py) for a test
+        of mechanics.max_strain at mechanics.strain_rate; RunFailed (one line, before any solver starts) when
+        the test would cool past T_eut or starts on the eutectic plateau."""
+        from .guards import RunFailed
+        from .solidification.cooling import Cooling
+        s = self.settings
+        try:
+            path = Cooling(self.ms, s.solidification.cooling_rate)
+        except ValueError as exc:
+            raise RunFailed(f"effects.solidification: solidification.target_gs = {s.solidification.target_gs:g}: "
+                            f"{exc}") from None
+        t_end, t_eut = s.mechanics.max_strain / s.mechanics.strain_rate, path.time_to_eutectic()
+        if t_end > t_eut:
+            raise RunFailed(f"mechanics.max_strain = {s.mechanics.max_strain:g}: the test lasts {t_end:.4g} s, but the "
+                            f"cooling at solidification.cooling_rate = {s.solidification.cooling_rate:g} K/s reaches "
+                            f"T_eut after {t_eut:.4g} s (the path's end); allowed max_strain <= "
+                            f"{t_eut * s.mechanics.strain_rate:.4g}")
+        return path
 
     def _require(self, effect: str) -> None:
         if not getattr(self.settings.effects, effect):

@@ -508,9 +508,23 @@ class Scene:
         rot = np.einsum("nij,nkj->nik", self.orientations(), self.R0).reshape(self.N, 9)
         return [width, fn, fs, overlap, F, x, np.array([ke_max, el, self.time, ke_end]), Fn + Fs, Fb, rot]
 
+    def set_half_width(self, h0):
+        """Solidification during the test: the gap 2 h0 of every channel from now on (the normal member's
+        reference distance initD moves by the change of 2 h0, so the contact closes at the new gap) and the
+        shear stiffness E_c A / (2 max(h0, h_min)) of the intact channels (the shear force stays: the
+        member is incremental)."""
+        h0 = np.asarray(h0, float)
+        ks = self.Ec * self.area / (2 * np.maximum(h0, self.hmin))
+        for c in range(len(h0)):
+            ip = self.In[c].phys
+            ip.initD = float(ip.initD - 2 * (self.h0[c] - h0[c]))
+            if not self.torn[c]:
+                self.Is[c].phys.ks = float(ks[c])
+        self.h0, self.ks = h0.copy(), ks
+
     def save(self):
         self.O.saveTmp("increment")
-        self.saved = (self.torn.copy(), self.time)
+        self.saved = (self.torn.copy(), self.time, self.h0.copy(), self.ks.copy())
 
     def dump(self, path):
         """Checkpoint: the whole YADE scene to ``path`` (binary boost archive), our numbers returned: the
@@ -519,11 +533,14 @@ class Scene:
         starts = getattr(self, "starts", [])
         return [self.torn.copy(), np.array(self.time), np.array([t for t, _, _ in starts], dtype=float),
                 np.array([x for _, x, _ in starts], dtype=float).reshape(-1, self.N, 3),
-                np.array([R for _, _, R in starts], dtype=float).reshape(-1, self.N, 3, 3)]
+                np.array([R for _, _, R in starts], dtype=float).reshape(-1, self.N, 3, 3), self.h0.copy()]
 
-    def load(self, path, torn, clock, starts_t=None, starts_x=None, starts_R=None):
-        self.O.load(path)
+    def load(self, path, torn, clock, starts_t=None, starts_x=None, starts_R=None, h0=None):
+        self.O.load(path)      # (the scene's initD and k_s already hold h0's gaps and stiffnesses)
         self.torn, self.time = torn.astype(bool).copy(), float(clock)
+        if h0 is not None:
+            self.h0 = np.asarray(h0, float).copy()
+            self.ks = self.Ec * self.area / (2 * np.maximum(self.h0, self.hmin))
         self.starts = [] if starts_t is None else [(float(t), x.copy(), R.copy())
                                                    for t, x, R in zip(starts_t, starts_x, starts_R)]
         self.refresh()
@@ -531,6 +548,7 @@ class Scene:
     def restore(self):
         self.O.loadTmp("increment")
         self.torn, self.time = self.saved[0].copy(), self.saved[1]
+        self.h0, self.ks = self.saved[2].copy(), self.saved[3].copy()
         self.refresh()
 
 
@@ -589,6 +607,9 @@ def main():
             elif word == "advance":
                 p, torn, ctrl = arrs
                 send("ok", scene.advance(p, torn, *ctrl))
+            elif word == "half_width":
+                scene.set_half_width(arrs[0])
+                send("ok")
             elif word == "save":
                 scene.save()
                 send("ok")

@@ -78,6 +78,7 @@ class IncrementResult:
     pinned: bool = False               # some cluster was accepted on a bracket narrower than volume_tol x abs_tol
     limit_tears: int = 0               # tears decided at the capillary limit (no equilibrium above it)
     liquid: dict | None = None         # the increment's liquid volumes [m3] (FlowParticipant.liquid_balance)
+    solid: dict | None = None          # with solidification: its volumes [m3], T [K], g_s (SolidifyingChannels.volumes)
 
 
 class Bracket:
@@ -214,11 +215,14 @@ class IncrementLoop:
     """The partitioned loop. ``coupling`` and ``material`` are the case's [coupling] and [material]
     settings, ``ms`` the microstructure, ``mech`` a mechanics solver, ``flow`` the flow participant
     (None: the channels carry ``imposed_pressure``, or p_a), ``failure`` the failure rule (None: no
-    tears), ``ke_ratio_max`` the largest kinetic/elastic energy ratio of an accepted increment."""
+    tears), ``ke_ratio_max`` the largest kinetic/elastic energy ratio of an accepted increment, ``solid`` the
+    solidification component (adapters/coupling/solidifying.py; None: the widths are solidified once,
+    before the test)."""
 
     def __init__(self, coupling, material, ms, mech, flow=None, failure=None, ke_ratio_max: float = 1e-2,
-                 imposed_pressure=None):
+                 imposed_pressure=None, solid=None):
         self.ms, self.mech, self.flow, self.failure, self.cp = ms, mech, flow, failure, coupling
+        self.solid = solid
         self.p_a = material.p_a
         self.gamma = material.gamma_cos_theta
         initial_interface(self, ms, self.p_a if imposed_pressure is None else imposed_pressure)
@@ -241,12 +245,19 @@ class IncrementLoop:
 
     def _try(self, dt: float) -> IncrementResult:
         mech = self.mech
+        if self.solid is not None:
+            self.solid.prepare(dt)      # the mechanics' half-widths at the end of this attempt, v* over it
         if self.flow is None:
             p_mech = self.mech_input(self.p_channel, self.torn)
             st = mech.advance(p_mech, self.torn, dt)
             self._check_quasi_static(st, 0)
             self.width = st.width
-            return IncrementResult(dt, st, self.p_channel.copy(), None, self.torn.copy(), 0, 1, [], p_mech=p_mech)
+            solid = None
+            if self.solid is not None:
+                solid = self.solid.volumes(st.width, self.width, np.zeros(self.C, bool), np.zeros(self.C), dt)
+                self.solid.accept(dt)
+            return IncrementResult(dt, st, self.p_channel.copy(), None, self.torn.copy(), 0, 1, [], p_mech=p_mech,
+                                   solid=solid)
         mech.save()
         w_start = self.width.copy()
         torn = self.torn.copy()
@@ -278,7 +289,8 @@ class IncrementLoop:
                 raise CouplingDiverged(f"the mechanics lost equilibrium (non-affine kinetic energy "
                                        f"{st.kinetic_state:.3e} J > elastic {st.elastic:.3e} J at the end of the "
                                        f"increment)", n_new, "equilibrium")
-            wdot = (st.width - w_start) / dt
+            # the walls' opening rate (with solidification: not the front's advance, which moves no liquid)
+            wdot = (st.width - w_start) / dt if self.solid is None else self.solid.flow_rates(st.width, w_start, dt)
             inflow, delivered, to_crack = torn_inflow(self.failure, torn_from, torn, wet_start, w_start, dt)
             try:
                 pc, p_nodal = self.flow.solve(st.width, wdot, torn, dt, self.p_nodal, inflow)
@@ -379,8 +391,11 @@ class IncrementLoop:
                         k = 0
                         continue
                 p_nodal = self.cl.shift_nodal(p_nodal, lab_f, x - hx)
+                solid = None
+                if self.solid is not None:
+                    solid = self.solid.volumes(st.width, w_start, self.flow.wet(st.width, torn), self.flow.area, dt)
                 liquid = self.flow.liquid_balance(dt, st.width, torn, w_start, torn_from, wet_start, delivered,
-                                                  to_crack)
+                                                  to_crack, solidified=0.0 if solid is None else solid["solidified"])
                 if deferred.any():
                     torn = torn | deferred
                     pc = np.where(deferred, self.p_a, pc)
@@ -396,9 +411,11 @@ class IncrementLoop:
         self.p_channel = pc
         self.p_nodal = p_nodal
         self.p_dev = self.cl.deviations(pc, st.width, torn)
+        if self.solid is not None:
+            self.solid.accept(dt)
         return IncrementResult(dt, st, pc.copy(), p_nodal.copy(), torn.copy(), n_new, total, residuals, p_mech=p_mech,
                                volume_residual=vol_residuals[-1], pinned=pinned_any, limit_tears=n_limit,
-                               liquid=liquid)
+                               liquid=liquid, solid=solid)
 
     def bracket(self, m: int) -> Bracket:
         """A fresh per-cluster bracket within the admissible pressures p_a -+ gamma cos(Theta) / h_closed."""
@@ -440,12 +457,16 @@ class IncrementLoop:
 
     # --- checkpoint (workflow/checkpoint.py) ---------------------------------------------------
     def checkpoint_state(self) -> dict:
-        """The loop's state between increments (plain arrays and numbers), its accelerator's included."""
-        return {**interface_state(self), "acc": self.acc.checkpoint_state()}
+        """The loop's state between increments (plain arrays and numbers), its accelerator's and the
+        solidification clock included."""
+        solid = {} if self.solid is None else {"solid_time": self.solid.time}
+        return {**interface_state(self), "acc": self.acc.checkpoint_state(), **solid}
 
     def restore_state(self, d: dict) -> None:
         restore_interface(self, d)
         self.acc.restore_state(d["acc"])
+        if self.solid is not None:
+            self.solid.time = float(d["solid_time"])
 
 
 def initial_interface(loop, ms, p_channel: float) -> None:

@@ -23,9 +23,11 @@ SOLVERS = {"freefem": _freefem, "scipy": _scipy}
 # fixes: the network's liquid balance was off by up to 4.5e-4 of its volume per increment at rtol 1e-10,
 # against 1e-9 factorised. The factorisation costs the same up to 1000 grains (15 / 17 ms at 100, 0.26 /
 # 0.23 s at 1000) but 4x the CG at 8000 (26.6 / 6.2 s, a steady permeability problem, machine loaded;
-# `make bench BENCH=flow`), where a pressure face fixes the mode and CG is as good. scipy's AMG-CG resolves
-# the mode (2e-9), and SuperLU fills in at large networks, so scipy iterates.
-AUTO_LINEAR = {"freefem": "auto", "scipy": "cg"}
+# `make bench BENCH=flow`), where a pressure face fixes the mode and CG is as good. scipy's AMG-CG has the
+# same blind spot: gs094 with the reference mechanics (`make case CASE=gs094 SET="mechanics.solver=reference
+# flow.solver=scipy mechanics.max_strain=0.003"`) left the balance 1.2e-5 off per increment, 7e-10
+# factorised, so scipy's "auto" factorises the closed problems too (base.factorises).
+AUTO_LINEAR = {"freefem": "auto", "scipy": "auto"}
 
 
 def make_flow_solver(name: str, network, box, linear_solver: str = "auto", rtol: float = 1e-12) -> FlowSolver:

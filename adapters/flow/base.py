@@ -67,6 +67,16 @@ class FlowProblem:
                 raise FloatingPointError("flow problem: v_star must be finite, one value per triangle")
 
 
+def factorises(linear_solver: str, bc_type) -> bool:
+    """Whether a flow solver factorises a problem with the face conditions ``bc_type``: "direct" always;
+    "auto" when no box face imposes a pressure, so that only the compressibility (or held nodes) fixes the
+    uniform part of the pressure, which a CG's backward-error stop cannot see (adapters/flow/__init__.py);
+    "cg" never."""
+    if linear_solver == "auto":
+        return "pressure" not in tuple(bc_type)
+    return linear_solver == "direct"
+
+
 class FlowSolver(Closable):
     """Interface: ``solve(problem) -> nodal pressure``; ``close()`` ends any process it started.
 

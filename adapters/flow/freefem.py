@@ -18,7 +18,7 @@ import numpy as np
 
 from ..network import write_medit
 from ..process import SolverDied, SolverProcess
-from .base import BC_CODE, FlowProblem, FlowSolver, face_areas
+from .base import BC_CODE, FlowProblem, FlowSolver, face_areas, factorises  # noqa: F401 (factorises: named here before)
 
 PLUGIN_DIR = "/usr/lib/freefem++"   # Debian's libfreefem++ plugins; its .pref points elsewhere
 SCRIPT = Path(__file__).resolve().parents[2] / "freefem_scripts" / "lubrication.edp"
@@ -35,16 +35,6 @@ def freefem_binary() -> str:
 def _arr(a) -> bytes:
     a = np.ascontiguousarray(a, dtype=np.float64)
     return struct.pack("=q", a.size) + a.tobytes()
-
-
-def factorises(linear_solver: str, bc_type) -> bool:
-    """Whether FreeFEM solves a problem with the face conditions ``bc_type`` by UMFPACK: "direct" always;
-    "auto" when no box face imposes a pressure, so that only the compressibility (or held nodes) fixes the
-    uniform part of the pressure, which the Jacobi CG's backward-error stop cannot see
-    (adapters/flow/__init__.py); "cg" never."""
-    if linear_solver == "auto":
-        return "pressure" not in tuple(bc_type)
-    return linear_solver == "direct"
 
 
 class FreeFemFlow(FlowSolver):

@@ -141,13 +141,14 @@ class FlowParticipant:
         return float((self.area * width)[self.wet(width, torn)].sum())
 
     def liquid_balance(self, dt: float, width, torn, w_start, torn_start, wet_start, delivered: float = 0.0,
-                       to_crack: float = 0.0, last=None) -> dict:
+                       to_crack: float = 0.0, last=None, solidified: float = 0.0) -> dict:
         """The liquid volumes [m3] of an increment dt [s] from ``w_start``, ``torn_start`` (``wet_start`` the
         wet channels then) to ``width``, ``torn``: the network's volume at the start and at the end, the
         last solve's (:meth:`balance`; ``last`` as there) compression, face outflow and expelled volume,
         the torn channels' liquid ``delivered`` to the network, given ``to_crack`` directly, and ``lost``
-        (what neither took: failure.torn_liquid = "lost"). With the film rule
-            start = volume + compression + faces + crack + lost,   crack = to_crack + expelled
+        (what neither took: failure.torn_liquid = "lost") and ``solidified``, the liquid solidification
+        turned into solid in the increment (adapters/coupling/solidifying.py; 0 without). With the film rule
+            start = volume + compression + faces + crack + lost + solidified,   crack = to_crack + expelled
         to the flow solver's tolerance; with the dry rule the channels that closed take their liquid too."""
         b = self.balance(dt, last)
         new = np.asarray(torn, bool) & ~np.asarray(torn_start, bool) & np.asarray(wet_start, bool)
@@ -155,7 +156,7 @@ class FlowParticipant:
         return {"start": float((self.area * w_start)[np.asarray(wet_start, bool)].sum()),
                 "volume": self.liquid_volume(width, torn), "compression": b["compression"], "faces": b["faces"],
                 "delivered": float(delivered), "crack": float(to_crack) + b["expelled"],
-                "lost": torn_volume - float(delivered) - float(to_crack)}
+                "lost": torn_volume - float(delivered) - float(to_crack), "solidified": float(solidified)}
 
     def balance(self, dt: float, last=None) -> dict:
         """The liquid volumes [m3] of the last increment solve over dt [s] (or of ``last`` = (problem, nodal

@@ -2,7 +2,8 @@
 
 Held nodes are eliminated exactly (the reduced system on free nodes is SPD); the linear solve is a
 direct sparse factorisation or conjugate gradients preconditioned by algebraic multigrid (pyamg),
-warm-started from the old pressure (classical Ruge-Stuben AMG, see ``_pcg``).
+warm-started from the old pressure (classical Ruge-Stuben AMG, see ``_pcg``); "auto" factorises a problem
+with no pressure face, as FreeFEM does (base.factorises).
 """
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .base import FlowProblem, FlowSolver, face_flows, inflow_vector, operator_parts
+from .base import FlowProblem, FlowSolver, face_flows, factorises, inflow_vector, operator_parts
 
 
 class ScipyFlow(FlowSolver):
@@ -46,7 +47,7 @@ class ScipyFlow(FlowSolver):
         if not free.any():
             self._last = (problem, p.copy())
             return p
-        if self.linear_solver == "direct":
+        if factorises(self.linear_solver, problem.bc_type):
             p[free] = spla.spsolve(Aff.tocsc(), rhs)
         else:
             p[free] = self._pcg(Aff, rhs, problem.p_old[free])

@@ -6,6 +6,8 @@ unit normal (grain a -> b), centroid and initial half-width. Supports per box fa
 (``mechanics.bc_<face>``): ``roller`` blocks the face-normal displacement of the grains that have a
 facet on that face and their rotations about the in-plane axes (a symmetry plane), ``pulled`` imposes strain_rate * L along the face normal on them, ``free`` nothing.
 
+With solidification during the test the half-widths h0 change between increments
+(:meth:`MechanicsSolver.set_half_width`); ``MechScene.h0`` stays the initial one.
 Every solver advances one increment under given channel pressures and returns a :class:`MechState`:
 per-channel full width w = max(0, 2 h0 + (u_b - u_a) . n) [m], contact forces, face reactions [N], and
 the rigid motion of each grain (translation u_g [m], rotation R_g about the nucleus [-]).
@@ -171,6 +173,12 @@ class MechanicsSolver(Closable):
 
     def advance(self, p_rel: np.ndarray, torn: np.ndarray, dt: float, relax: bool = True) -> MechState:
         raise NotImplementedError  # pragma: no cover
+
+    def set_half_width(self, h0: np.ndarray) -> None:
+        """The solidified half-width of every channel from now on (solidification during the test,
+        adapters/coupling/solidifying.py): w = max(0, 2 h0 + (u_b - u_a) . n), the contact closing at the new
+        gap, the shear stiffness E_c A / (2 max(h0, h_min)). Part of the saved state."""
+        raise NotImplementedError(f"the {self.name} mechanics has no solidification during the test")
 
     def save(self) -> None:
         raise NotImplementedError  # pragma: no cover

@@ -69,6 +69,8 @@ class ReferenceMechanics(MechanicsSolver):
         self.d = np.linalg.norm(dx, axis=1)
         self.e = dx / self.d[:, None]
         self.kn = material.E * s.area / self.d
+        self.E_c, self.h_min = material.E_c, h_min
+        self.h0 = s.h0.copy()              # solidified half-width [m] (set_half_width while solidifying)
         self.ks = material.E_c * s.area / (2 * np.maximum(s.h0, h_min))
         self.k_lud, self.m_lud = material.k_s, material.m
         self.viscoplastic = viscoplastic
@@ -134,11 +136,11 @@ class ReferenceMechanics(MechanicsSolver):
 
     def gap(self, q: np.ndarray) -> np.ndarray:
         """g_c + 2 h0 + s_c: negative = the channel has closed and the contact is compressed [m]."""
-        return self.Bn @ q + 2 * self.scene.h0 + self.shift
+        return self.Bn @ q + 2 * self.h0 + self.shift
 
     def raw_width(self, q: np.ndarray) -> np.ndarray:
         """2 h0 + B_w q: the opening before contact (negative where the walls would interpenetrate) [m]."""
-        return 2 * self.scene.h0 + self.Bw @ q
+        return 2 * self.h0 + self.Bw @ q
 
     def width(self, q: np.ndarray) -> np.ndarray:
         """Full channel width w = max(0, 2 h0 + B_w q) [m]."""
@@ -251,12 +253,20 @@ class ReferenceMechanics(MechanicsSolver):
         self.shift[on] += de - relaxed_overlap(de, self.d[on], self.kn[on], self.scene.area[on], self.k_lud,
                                                self.m_lud, dt)
 
+    def set_half_width(self, h0):
+        h0 = np.asarray(h0, float)
+        if h0.shape != self.h0.shape or not np.all(np.isfinite(h0)) or np.any(h0 < 0):
+            raise ValueError(f"reference mechanics: {self.C} finite half-widths >= 0 expected")
+        self.h0 = h0.copy()
+        self.ks = self.E_c * self.scene.area / (2 * np.maximum(h0, self.h_min))
+
     def save(self):
-        self.saved = (self.q.copy(), self.shift.copy(), self.torn.copy(), self.time)
+        self.saved = (self.q.copy(), self.shift.copy(), self.torn.copy(), self.time, self.h0.copy())
 
     def restore(self):
-        q, shift, torn, t = self.saved
+        q, shift, torn, t, h0 = self.saved
         self.q, self.shift, self.torn, self.time = q.copy(), shift.copy(), torn.copy(), t
+        self.set_half_width(h0)
 
     def close(self):
         pass

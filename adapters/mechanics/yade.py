@@ -103,21 +103,24 @@ class YadeMechanics(MechanicsSolver):
                 raise FloatingPointError(f"YADE returned non-finite {name}: the DEM step is unstable")
         return st
 
+    def set_half_width(self, h0):
+        self._call("half_width", [np.asarray(h0, float)])
+
     def save(self):
         self._call("save")
 
     def dump(self, path: Path) -> dict:
         """Checkpoint: YADE's scene into ``path`` (Omega.save) and the server's own numbers (returned)."""
-        torn, clock, st_t, st_x, st_R = self._call("dump", [_text(str(path))])
+        torn, clock, st_t, st_x, st_R, h0 = self._call("dump", [_text(str(path))])
         # the increment starts the equilibrium stepping's predictor extrapolates from, and the step counts
         # of the run so far (the summary's dem_steps_per_advance_mean)
-        return {"torn": torn.astype(bool), "time": clock, "starts_t": st_t, "starts_x": st_x, "starts_R": st_R,
+        return {"torn": torn.astype(bool), "time": clock, "starts_t": st_t, "starts_x": st_x, "starts_R": st_R, "h0": h0,
                 "dem_steps_taken": np.array(self.dem_steps_taken), "dem_advances": np.array(self.dem_advances)}
 
     def load(self, path: Path, d: dict) -> None:
         """Back to a checkpoint made by :meth:`dump` (after the usual set-up of a fresh process)."""
         self._call("load", [_text(str(path)), np.asarray(d["torn"], bool), np.asarray(d["time"], float),
-                            *(np.asarray(d[k], float) for k in ("starts_t", "starts_x", "starts_R"))])
+                            *(np.asarray(d[k], float) for k in ("starts_t", "starts_x", "starts_R", "h0"))])
         self.dem_steps_taken, self.dem_advances = int(d["dem_steps_taken"]), int(d["dem_advances"])
 
     def restore(self):

@@ -47,6 +47,26 @@ def test_pressed_grains_do_not_interpenetrate_and_yade_opens_no_port():
         assert st.normal_force[0] == pytest.approx(-p * 1e-8, rel=0.02)
 
 
+def test_a_solidifying_gap_closes_the_contact_earlier_and_is_part_of_the_saved_state():
+    # as for the reference mechanics (tests/verification/test_reference_mechanics.py): h0 from 1 um to
+    # 0.4 um, the unloaded channel 0.8 um wide (1e-9 relative: the grains at rest), suction closes it at a
+    # closure of 0.8 um with the overlap p A / k_n (2%, as above); a restore brings the saved gap back
+    sc = two_grains()
+    with yade(sc) as mech:
+        mech.set_half_width(np.array([0.4e-6]))
+        st = mech.advance(np.array([0.0]), np.array([False]), 0.05)
+        assert st.width[0] == pytest.approx(0.8e-6, rel=1e-9)
+        mech.save()
+        mech.set_half_width(np.array([0.1e-6]))
+        mech.restore()
+        p = -1e6
+        for _ in range(3):
+            st = mech.advance(np.array([p]), np.array([False]), 0.05)
+        overlap = -p * 1e-8 / (E * 1e-8 / 1e-4)
+        assert st.width[0] == 0.0 and st.overlap[0] == pytest.approx(overlap, rel=0.02)
+        assert st.positions[1, 0] - 1e-4 + 0.8e-6 == pytest.approx(-overlap, rel=0.02)
+
+
 def test_contact_creeps_at_ludwik_rate():
     with yade(two_grains(h0=0.0), viscoplastic=True) as mech:
         assert_creeps_at_ludwik_rate(mech)

@@ -189,3 +189,13 @@ def test_linear_solver_option_is_used():
         pc = s.solve(prob)
         assert s.rtol == 1e-12 and s.last_iterations > 0
     assert pc == pytest.approx(pd, rel=1e-9, abs=1e-9)
+    # "auto" iterates where a face fixes the pressure and factorises a closed network (whose uniform
+    # pressure only the compressibility fixes: a CG's backward-error stop cannot see it)
+    closed = problem(net, 1e-6, source=1e-9, inv_dt=1.0, p_old=np.full(net.n_nodes, -1e5))
+    with make_flow_solver("scipy", net, [1e-4, 5e-5, 4e-5], "auto", 1e-12) as s:
+        assert s.solve(prob) == pytest.approx(pd, rel=1e-9, abs=1e-9) and s.last_iterations > 0
+        s.last_iterations = -1
+        pa = s.solve(closed)
+        assert s.last_iterations == -1                      # no CG ran
+    with make_flow_solver("scipy", net, [1e-4, 5e-5, 4e-5], "direct") as s:
+        assert pa == pytest.approx(s.solve(closed), rel=1e-12)

@@ -79,3 +79,15 @@ def test_the_feeding_scene_assembles_the_shrinkage_term_and_other_scenes_do_not(
         assert m.flow().shrinkage is None and "shrinkage" not in m.assembled
     finally:
         m.close()
+
+
+def test_a_tensile_test_while_cooling_assembles_the_solidification_and_the_shrinkage():
+    from adapters.coupling.solidifying import SolidifyingChannels
+    loop, m = assembled("gs094_cooling")
+    assert isinstance(loop.solid, SolidifyingChannels) and loop.solid.shrinkage is loop.flow.shrinkage
+    assert m.assembled == ["mechanics:reference", "viscoplasticity", "flow:scipy", "flow participant", "shrinkage",
+                           "failure rule", "solidification", "compressibility", "partitioned loop"]
+    loop, m = assembled("gs094_cooling", ["effects.shrinkage=false"])
+    assert loop.solid.shrinkage is None and loop.solid.beta == 0.0 and "shrinkage" not in m.assembled
+    loop, m = assembled("gs094")
+    assert loop.solid is None and "solidification" not in m.assembled

@@ -173,8 +173,8 @@ def test_the_cluster_criterion_tests_the_cluster_mean():
     assert not on_cluster.limit_deviation(dev).any()
 
 
-def test_freefem_auto_factorises_only_where_no_face_fixes_the_pressure():
-    from adapters.flow.freefem import factorises
+def test_auto_factorises_only_where_no_face_fixes_the_pressure():
+    from adapters.flow.base import factorises
     closed = ("closed",) * 6
     fed = ("flux", "pressure", "closed", "closed", "closed", "closed")
     assert factorises("auto", closed) and not factorises("auto", fed)

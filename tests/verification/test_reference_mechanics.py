@@ -149,3 +149,25 @@ def test_make_reference_reads_the_case(tiny):
     case, ms, _ = tiny
     mech = reference(case, ms)
     assert mech.eps == case["mechanics"]["regularisation"] and mech.name == "reference"
+
+
+def test_a_solidifying_gap_closes_the_contact_earlier_and_is_part_of_the_saved_state():
+    # solidification during the test (adapters/coupling/solidifying.py): with h0 set from 1 um to 0.4 um the
+    # unloaded channel is 0.8 um wide, and suction closes it at a closure of 0.8 um: grain 1 sits at
+    # d - 2 h0 - p A / k_n (exact up to the drag eps k (2 h0), eps = 1e-12); the shear stiffness follows h0
+    sc = two_grains()
+    mech = ReferenceMechanics(sc, MAT, 1e-7, viscoplastic=False, regularisation=1e-12)
+    mech.set_half_width(np.array([0.4e-6]))
+    st = mech.advance(np.array([0.0]), np.array([False]), 0.05)
+    assert st.width[0] == pytest.approx(0.8e-6, rel=1e-12)
+    assert mech.ks[0] == pytest.approx(MAT.E_c * 1e-8 / 0.8e-6, rel=1e-12)
+    mech.save()
+    mech.set_half_width(np.array([0.1e-6]))
+    mech.restore()
+    p = -1e6
+    st = mech.advance(np.array([p]), np.array([False]), 0.05)
+    overlap = -p * 1e-8 / (E * 1e-8 / 1e-4)
+    assert st.width[0] == 0.0 and st.overlap[0] == pytest.approx(overlap, rel=1e-9)
+    assert st.positions[1, 0] == pytest.approx(1e-4 - 0.8e-6 - overlap, rel=1e-12)
+    with pytest.raises(ValueError, match="half-widths"):
+        mech.set_half_width(np.array([-1e-9]))

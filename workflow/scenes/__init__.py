@@ -8,8 +8,8 @@ from __future__ import annotations
 REQUIRED_EFFECTS = {
     "geometry": {"flow": False, "deformation": False},
     "permeability": {"flow": True, "deformation": False},
-    "suction": {"flow": False, "deformation": True, "failure": False},
-    "tensile": {"deformation": True, "solidification": False},
+    "suction": {"flow": False, "deformation": True, "failure": False, "solidification": False},
+    "tensile": {"deformation": True},
     "feeding": {"flow": True, "deformation": False, "solidification": True, "shrinkage": True, "failure": False},
 }
 

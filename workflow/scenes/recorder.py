@@ -17,27 +17,52 @@ from ..output import box_axes, finish_plot
 from ..timeseries import TensileSeries
 
 
-LIQUID = ("start", "volume", "compression", "faces", "delivered", "crack", "lost")
+LIQUID = ("start", "volume", "compression", "faces", "delivered", "crack", "lost", "solidified")
 
 
 def liquid_columns(liquid: dict | None) -> dict:
     """The history columns ``liquid_<name>`` [m3] of an increment's liquid balance (NaN without flow)."""
-    return {f"liquid_{k}": (np.nan if liquid is None else float(liquid[k])) for k in LIQUID}
+    return {f"liquid_{k}": (np.nan if liquid is None else float(liquid.get(k, 0.0))) for k in LIQUID}
 
 
 def liquid_summary(rows) -> dict:
     """The run's liquid balance (coupled scenes): the largest per-increment error of
-    start = volume + compression + faces + crack + lost, relative to the start volume (film rule: the flow
+    start = volume + compression + faces + crack + lost + solidified, relative to the start volume (film rule: the flow
     solver's tolerance; dry rule: the liquid of the channels that closed too), and the torn liquid
     delivered to the network, given to the crack and lost over the run [m3]."""
-    L = {k: np.array([r[f"liquid_{k}"] for r in rows], float) for k in LIQUID}
+    L = {k: np.array([r.get(f"liquid_{k}", 0.0) for r in rows], float) for k in LIQUID}
     if not len(rows) or not np.all(np.isfinite(L["start"])):
         return {}
-    rest = L["volume"] + L["compression"] + L["faces"] + L["crack"] + L["lost"]
+    rest = L["volume"] + L["compression"] + L["faces"] + L["crack"] + L["lost"] + L["solidified"]
     return {"liquid_balance_error_max": float(np.max(np.abs(L["start"] - rest) / L["start"])),
             "liquid_start_m3": float(L["start"][0]), "liquid_end_m3": float(L["volume"][-1]),
             "torn_liquid_delivered_m3": float(L["delivered"].sum()), "liquid_to_crack_m3": float(L["crack"].sum()),
             "torn_liquid_lost_m3": float(L["lost"].sum())}
+
+
+SOLID = ("temperature_K", "gs", "shrinkage", "deformation", "solidified")
+
+
+def solid_columns(solid: dict | None) -> dict:
+    """With solidification during the test: the history columns temperature_K [K], gs [-] at the end of the
+    increment and its volumes volume_shrinkage, volume_deformation, volume_solidified [m3]
+    (adapters/coupling/solidifying.py); nothing without."""
+    if solid is None:
+        return {}
+    return {(k if k in ("temperature_K", "gs") else f"volume_{k}"): float(solid[k]) for k in SOLID}
+
+
+def solid_summary(rows, init_strain) -> dict:
+    """The cooling's figures: temperature and g_s at the end, and up to the first tear (or the end) the
+    liquid volumes the shrinkage drew and the walls' opening gave [m3] (in a closed box the walls close in:
+    negative; the pressure split against the isothermal test is workflow/cooling.py's)."""
+    if not rows or "gs" not in rows[0]:
+        return {}
+    upto = [r for r in rows if init_strain is None or r["strain"] <= init_strain + 1e-12]
+    sh = float(sum(r["volume_shrinkage"] for r in upto))
+    de = float(sum(r["volume_deformation"] for r in upto))
+    return {"temperature_end_K": rows[-1]["temperature_K"], "gs_end": rows[-1]["gs"],
+            "shrinkage_volume_to_first_tear_m3": sh, "deformation_volume_to_first_tear_m3": de}
 
 
 class TensileRecorder:
@@ -69,7 +94,7 @@ class TensileRecorder:
                       residuals=res.residuals, max_overlap=float(st.overlap.max()) if len(st.overlap) else 0.0,
                       volume_residual=res.volume_residual, verified=float(res.verified), pinned=float(res.pinned),
                       limit_tears=res.limit_tears, unbalanced=mech.last_unbalanced, dem_steps=mech.last_dem_steps,
-                      **liquid_columns(res.liquid))
+                      **liquid_columns(res.liquid), **solid_columns(res.solid))
         self.tear_increment[res.torn & (self.tear_increment < 0)] = len(self.hist.rows) - 1
         self.vm_hist.append(mech.grain_von_mises(st, res.p_mech))
         self.torn_hist.append(res.torn.copy())
@@ -112,6 +137,8 @@ class TensileRecorder:
             self.hist.plots(self.out, case, self.init_strain)
             if case["scene"]["kind"] == "tensile" and self.vm_hist:
                 _fig7(self.out, self.ms, self.hist, np.array(self.vm_hist), np.array(self.torn_hist), case)
+            if self.rows and "gs" in self.rows[0]:
+                _cooling_figure(self.out, self.hist, self.init_strain, case)
 
     def summary(self, strain: float, fracture, imposed, monolithic: bool, failure, n_torn: int) -> dict:
         """The scene's summary figures (README, "What a run writes")."""
@@ -140,6 +167,7 @@ class TensileRecorder:
             "pinned_increments": int(sum(1 for r in rows if r["pinned"])),
             "limit_tears": int(sum(r["limit_tears"] for r in rows)),
             **liquid_summary(rows),
+            **solid_summary(rows, self.init_strain),
         }
         if case["scene"]["kind"] == "suction":
             summary["imposed_pressure_Pa"] = imposed
@@ -272,4 +300,39 @@ def _fig7(out, ms, hist, vm, torn, case):
     fig.colorbar(sm, ax=fig.axes, shrink=0.6, label="von Mises stress of the grains [MPa]")
     fig.suptitle(f"Von Mises stress and torn channels (white), {case.name}")
     fig.savefig(out / "fig7_von_mises.png", dpi=100)
+    plt.close(fig)
+
+
+def _cooling_figure(out, hist, init_strain, case):
+    """cooling_contributions.png: what the liquid pressure answers while the RVE cools under load, the
+    cumulative liquid volumes drawn by the shrinkage (2 beta v*) and by the walls' opening (the deformation)
+    [um3], and the mean liquid pressure with g_s."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    rows = hist.rows
+    eps = np.array([r["strain"] for r in rows])
+    sh = np.cumsum([r["volume_shrinkage"] for r in rows]) * 1e18       # [um3]
+    de = np.cumsum([r["volume_deformation"] for r in rows]) * 1e18
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2))
+    ax.plot(eps, sh, "-", label="shrinkage: sum dt 2 beta v* A")
+    ax.plot(eps, de, "-", label="walls' opening: sum dt (wdot + 2 v*) A")
+    ax.plot(eps, sh + de, "k--", lw=0.8, label="both (the compression and the faces take the rest)")
+    if init_strain is not None:
+        ax.axvline(init_strain, color="r", ls=":", label=f"first tear, strain {init_strain:.4f}")
+    ax.set_xlabel("strain [-]")
+    ax.set_ylabel("liquid volume drawn [um^3]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    bx.plot(eps, [r["p_mean"] / 1e6 for r in rows], "-")
+    bx.set_xlabel("strain [-]")
+    bx.set_ylabel("mean liquid pressure [MPa]")
+    gx = bx.twinx()
+    gx.plot(eps, [r["gs"] for r in rows], "g-", lw=0.8)
+    gx.set_ylabel("g_s [-]", color="g")
+    bx.grid(alpha=0.3)
+    fig.suptitle(f"{case.name}: tensile test while cooling at {case['solidification']['cooling_rate']:g} K/s, "
+                 f"strain rate {case['mechanics']['strain_rate']:g} /s")
+    fig.tight_layout()
+    fig.savefig(out / "cooling_contributions.png", dpi=110)
     plt.close(fig)

@@ -3,7 +3,9 @@
 Kinds:
 - ``tensile``: the pulled face moves at strain_rate * L; with effects.flow the channel pressure comes
   from the coupled flow solve (all faces closed for the flow in the paper's test), with
-  effects.failure the capillary rule tears channels open to the air. A dry test (no flow) never
+  effects.failure the capillary rule tears channels open to the air; with effects.solidification the
+  temperature falls at solidification.cooling_rate during the pull and the widths close with it
+  (adapters/coupling/solidifying.py; effects.shrinkage adds the 2 beta v* source). A dry test (no flow) never
   starts FreeFEM: channels carry p_a.
 - ``suction``: the same loading under a uniform imposed liquid pressure on every channel and no flow;
   the stress on the pulled face must be -p (verification of the pressure-force coupling).
@@ -124,5 +126,7 @@ def static_check(case, ms, scene, loop, res, t_end: float) -> float:
     from adapters.mechanics.reference import mechanism_ratio
     s = case.settings
     ref = make_reference(s.mechanics, s.material, s.geometry.box, ms, s.effects.viscoplasticity, scene=scene)
+    if getattr(loop, "solid", None) is not None:
+        ref.set_half_width(loop.solid.end.half_width)     # the gaps the failed increment solidified to
     return mechanism_ratio(ref, loop.torn, res.p_mech, t_end)
 

@@ -11,9 +11,11 @@ on both faces of channel f advance at
 
 (the full width closes at 2 v*), which conserves each channel's liquid exactly: sum_f 2 v*_f A_f dt is
 the liquid volume the interior facets lose in the increment. v* feeds the 2 beta v* source of the flow
-(adapters/flow/shrinkage.py). The grains do not move here (the feeding scene). The path ends at T_eut:
-below it the rest is eutectic, which the model cannot time without a heat balance, so a cooling state
-there is refused.
+(adapters/flow/shrinkage.py). In the feeding scene the grains do not move; in a tensile test with
+effects.solidification (adapters/coupling/solidifying.py) the same half-widths h_f(T(t)) are the
+solidified part of the widths, w_f = 2 h_f(T(t)) + (u_b - u_a) . n, and :meth:`Cooling.at_time` gives them at
+the loop's clock. The path ends at T_eut: below it the rest is eutectic, which the model cannot time
+without a heat balance, so a cooling state there is refused (:meth:`Cooling.time_to_eutectic` says when).
 """
 from __future__ import annotations
 
@@ -53,6 +55,14 @@ class Cooling:
         h = channel_widths(self.ms.tess, self.ms.pyr, fs).half_width
         v = np.zeros(len(h)) if v_star is None else v_star
         return CoolingState(time_s, T, float(self.ms.pyr.volume @ fs) / self.box_volume, h, v)
+
+    def at_time(self, time_s: float) -> CoolingState:
+        """The state time_s [s] after the start, T = T_0 - |Tdot| t (v* zero); ValueError past T_eut."""
+        return self.at(float(self.ms.solid.temperature_K) - self.rate * time_s, time_s)
+
+    def time_to_eutectic(self) -> float:
+        """The time [s] the cooling takes from T_0 to T_eut, the end of the primary solidification path."""
+        return (float(self.ms.solid.temperature_K) - float(self.ms.table.T[-1])) / self.rate
 
     def advance(self, dt: float) -> CoolingState:
         """The state dt [s] later, v* the mean front speed over that increment."""
