@@ -123,7 +123,8 @@ class Modules:
         from adapters.coupling import IncrementLoop
         self.assembled.append("partitioned loop")
         return IncrementLoop(s.coupling, s.material, self.ms, mech, flow, failure, s.mechanics.ke_ratio_max,
-                             imposed_pressure=imposed_pressure, solid=solid)
+                             imposed_pressure=imposed_pressure, solid=solid,
+                             mechanism_ratio=s.failure.mechanism_ratio)
 
     def cooling(self):
         """The microstructure's solidification path in time (workflow/solidification/cooling.py) for a test

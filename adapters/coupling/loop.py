@@ -215,14 +215,17 @@ class IncrementLoop:
     """The partitioned loop. ``coupling`` and ``material`` are the case's [coupling] and [material]
     settings, ``ms`` the microstructure, ``mech`` a mechanics solver, ``flow`` the flow participant
     (None: the channels carry ``imposed_pressure``, or p_a), ``failure`` the failure rule (None: no
-    tears), ``ke_ratio_max`` the largest kinetic/elastic energy ratio of an accepted increment, ``solid`` the
+    tears), ``ke_ratio_max`` the largest kinetic/elastic energy ratio of an accepted increment,
+    ``mechanism_ratio`` the largest regularisation force of a regularised static mechanics over its largest
+    force in an accepted increment (failure.mechanism_ratio; None: not checked), ``solid`` the
     solidification component (adapters/coupling/solidifying.py; None: the widths are solidified once,
     before the test)."""
 
     def __init__(self, coupling, material, ms, mech, flow=None, failure=None, ke_ratio_max: float = 1e-2,
-                 imposed_pressure=None, solid=None):
+                 imposed_pressure=None, solid=None, mechanism_ratio: float | None = None):
         self.ms, self.mech, self.flow, self.failure, self.cp = ms, mech, flow, failure, coupling
         self.solid = solid
+        self.mechanism_ratio = mechanism_ratio
         self.p_a = material.p_a
         self.gamma = material.gamma_cos_theta
         initial_interface(self, ms, self.p_a if imposed_pressure is None else imposed_pressure)
@@ -450,10 +453,22 @@ class IncrementLoop:
 
     def _check_quasi_static(self, st, n_new):
         """An accepted increment must be quasi-static: the non-affine kinetic energy of the grains below
-        mechanics.ke_ratio_max of their elastic energy (else it is retried with a shorter increment)."""
+        mechanics.ke_ratio_max of their elastic energy (else it is retried with a shorter increment); and a
+        static mechanics that regularises must not be a mechanism: its regularisation (the drag that holds
+        grains nothing else holds) at most ``mechanism_ratio`` of its largest force, else the grains have no
+        static equilibrium (the reference mechanics held a grain whose channels had all torn but one by its
+        drag, and moved it by millimetres: session 7). Checked once channels have torn."""
         if st.elastic > 0 and st.kinetic_state > self.ke_ratio_max * st.elastic:
             raise CouplingDiverged(f"not quasi-static: kinetic/elastic energy {st.kinetic_state / st.elastic:.3e} > "
                                    f"mechanics.ke_ratio_max = {self.ke_ratio_max:g}", n_new, "dynamic")
+        reg = getattr(self.mech, "last_regularisation", None)
+        # (only once channels have torn: before, the grains form a structure and the ratio is that of the
+        # drag's weights, up to 0.03 with a near-coincident pair whose contact is 1e3 x stiffer)
+        if (self.mechanism_ratio is not None and reg is not None and reg > self.mechanism_ratio
+                and bool(np.any(getattr(self.mech, "torn", False)))):
+            raise CouplingDiverged(f"the mechanics lost equilibrium (a mechanism: its regularisation carries {reg:.3g} "
+                                   f"of its largest force > failure.mechanism_ratio = {self.mechanism_ratio:g})",
+                                   n_new, "equilibrium")
 
     # --- checkpoint (workflow/checkpoint.py) ---------------------------------------------------
     def checkpoint_state(self) -> dict:

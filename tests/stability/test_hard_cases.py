@@ -81,6 +81,56 @@ def test_channels_closing_to_zero(tmp_path):
     assert_trustworthy(c, s, h)
 
 
+def near_coincident_nuclei(tmp_path, monkeypatch):
+    # two nuclei 1e-3 of the mean nucleus spacing apart: their shared facet has a nuclei distance d that
+    # small (k_n = E A / d ~1e3 x the others) and the facets around them are slivers
+    import workflow.solidification as sm
+    real = sm.random_nuclei
+
+    def close_pair(n, box, seed):
+        x = real(n, box, seed).copy()
+        spacing = (np.prod(box) / n) ** (1 / 3)
+        x[1] = x[0] + 1e-3 * spacing * np.array([0.6, 0.64, 0.48])
+        return x
+
+    monkeypatch.setattr(sm, "random_nuclei", close_pair)
+    extra = ["mechanics.max_strain=2e-3", "effects.failure=false"]
+    c, s, h = run(tmp_path / "p", FAST + extra + ["coupling.abs_tol=1"])
+    ms = sm.solidify(c)
+    pairs = ms.tess.facet_grains[ms.channels.facet]
+    d = np.linalg.norm(ms.tess.nuclei[pairs[:, 1]] - ms.tess.nuclei[pairs[:, 0]], axis=1)
+    k = int(np.argmin(d))
+    assert d[k] < 2e-3 * np.median(d)                              # the scene is what it says
+    print(f"closest pair: d = {d[k]:.3g} m, 2 h0 = {2 * ms.channels.half_width[k]:.3g} m")
+    assert_trustworthy(c, s, h)
+    cm, sm_, hm = run(tmp_path / "m", extra + ["coupling.scheme=monolithic"])
+    assert h["stress"] == pytest.approx(hm["stress"], rel=1e-3)     # as the other hard cases
+    return h
+
+
+def test_near_coincident_nuclei(tmp_path, monkeypatch):
+    near_coincident_nuclei(tmp_path, monkeypatch)
+
+
+@pytest.mark.yade
+@pytest.mark.freefem
+def test_near_coincident_nuclei_with_yade_and_freefem(tmp_path, monkeypatch):
+    # the pair is in contact from the start (its pyramids are fully solid, 2 h0 = 0) with k_n ~1e3 x the
+    # others, and the mass scaling m ~ (max k_n + sum k_s) dt^2 makes both grains ~1e3 x heavier: at the
+    # default 1000 DEM steps they lag, +5.7% in stress against the reference, which the quasi-static test
+    # does not see (kinetic/elastic 0.003); 4000 steps give -1.0%, equilibrium stepping +0.8% (measured,
+    # docs/deformation.md). Held here at 4000 steps: verified, quasi-static and within 2% (as the other hard
+    # cases with YADE)
+    h_ref = near_coincident_nuclei(tmp_path / "ref", monkeypatch)
+    import workflow.solidification as sm
+    c, s, h = run(tmp_path / "yade", ["mechanics.max_strain=2e-3", "effects.failure=false",
+                                      "mechanics.steps_per_increment=4000"])
+    assert s["solvers_started"] == ["mechanics:yade", "flow:freefem"]
+    assert_trustworthy(c, s, h)
+    assert h["stress"][-1] == pytest.approx(h_ref["stress"][-1], rel=2e-2)
+    assert sm.random_nuclei.__name__ == "close_pair"
+
+
 def test_complete_fracture_ends_the_test_with_every_increment_verified(tmp_path):
     # a weak liquid film (gamma cos theta / 100) tears early: the test must reach bulk fracture
     c, s, h = run(tmp_path, FAST + ["material.gamma_cos_theta=0.032", "mechanics.max_strain=0.02"])

@@ -229,3 +229,25 @@ def test_no_equilibrium_above_the_capillary_limit_tears_instead_of_stalling():
                           case["material"]["gamma_cos_theta"], case["material"]["p_a"], cascade=False)
     assert np.array_equal(again, res.torn)
     assert np.all(np.isfinite(res.p_channel))
+
+
+def test_an_accepted_state_of_a_regularised_mechanism_is_lost_equilibrium():
+    # a static mechanics that holds a grain only by its drag (regularisation above failure.mechanism_ratio of
+    # its largest force) has no equilibrium: the increment is not accepted (reason "equilibrium": halved,
+    # then judged by the tensile scene's static check)
+    from types import SimpleNamespace
+    from adapters.coupling.loop import CouplingDiverged, IncrementLoop
+    loop = IncrementLoop.__new__(IncrementLoop)
+    loop.ke_ratio_max, loop.mechanism_ratio = 1e-2, 1e-2
+    st = SimpleNamespace(elastic=1.0, kinetic_state=0.0)
+    loop.mech = SimpleNamespace(last_regularisation=2e-3, torn=np.array([True, False]))
+    loop._check_quasi_static(st, 0)
+    loop.mech.last_regularisation = 0.5
+    with pytest.raises(CouplingDiverged, match="a mechanism") as exc:
+        loop._check_quasi_static(st, 3)
+    assert exc.value.reason == "equilibrium" and exc.value.tears == 3
+    loop.mech.torn = np.array([False, False])         # before any tear the grains form a structure
+    loop._check_quasi_static(st, 0)
+    loop.mech.torn = np.array([True, False])
+    loop.mechanism_ratio = None                       # not checked (no failure settings given)
+    loop._check_quasi_static(st, 0)
