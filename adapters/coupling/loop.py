@@ -33,6 +33,9 @@ One increment dt:
               change the operator: the accelerator forgets, a new round starts with them; none -> accept
               (failure.cascade = "next_increment": accept, the generation torn from the next increment on);
               the accepted increment's liquid balance (FlowParticipant.liquid_balance) goes with it
+With solidification during the test (effects.solidification, adapters/coupling/solidifying.py) each attempt
+first sets the mechanics' half-widths to those of the cooling at its end, and the flow's wdot is the
+walls' opening rate wdot + 2 v* (with the 2 beta v* source under effects.shrinkage).
 An increment that does not converge within coupling.max_iterations, or is not quasi-static, is retried
 with dt/2 (the same DEM step count), up to coupling.max_halvings times, then the run stops with
 CouplingDiverged. Without flow the channel pressure is the imposed one (suction scene) or p_a (dry
@@ -254,11 +257,11 @@ class IncrementLoop:
             p_mech = self.mech_input(self.p_channel, self.torn)
             st = mech.advance(p_mech, self.torn, dt)
             self._check_quasi_static(st, 0)
-            self.width = st.width
             solid = None
-            if self.solid is not None:
+            if self.solid is not None:      # (no liquid: only the clock, T and g_s)
                 solid = self.solid.volumes(st.width, self.width, np.zeros(self.C, bool), np.zeros(self.C), dt)
                 self.solid.accept(dt)
+            self.width = st.width
             return IncrementResult(dt, st, self.p_channel.copy(), None, self.torn.copy(), 0, 1, [], p_mech=p_mech,
                                    solid=solid)
         mech.save()
