@@ -201,7 +201,11 @@ def test_view_py_draws_the_three_states_of_fig7(run):
     case, s, hist, geo, out = run
     for f in out.glob("fig7?.png"):
         f.unlink()
-    res = subprocess.run([XVFB, "-a", PVPYTHON, str(out / "view.py")], capture_output=True, text=True, timeout=300)
+    # -a with a start number of its own: two test runs at once (a CI clone beside a checkout) otherwise race
+    # for the same display and one ParaView dies creating its window
+    start = str(100 + os.getpid() % 30000)
+    res = subprocess.run([XVFB, "-a", "-n", start, PVPYTHON, str(out / "view.py")], capture_output=True, text=True,
+                         timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     import matplotlib.image as mpimg
     imgs = []
