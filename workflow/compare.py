@@ -120,24 +120,48 @@ def plots(out: Path, hp: dict, hm: dict, name: str, labels=("partitioned", "mono
         finish_plot(fig, ax, out / fname, "strain [-]", ylabel, f"{title}: {labels[0]} against {labels[1]} ({name})")
 
 
-def run_pair(name: str, overrides: list[str]) -> dict:
+def run_labelled(name: str, overrides: list[str], root: Path, variants) -> dict:
+    """Run case ``name`` with ``overrides`` once per (label, extra overrides) of ``variants``, each into
+    ``root``/<label>/; the summaries by label (a run that raised counts with the summary.json it left)."""
     from .run import run_case
-    base = load_case(name, overrides)
-    if base["scene"]["kind"] != "tensile" or not base["effects"]["flow"]:
-        raise CaseError(f"scene.kind = {base['scene']['kind']!r}: make compare needs a coupled tensile case "
-                        f"(effects.flow and effects.deformation)")
-    root = Path(base["output"]["directory"]) / name / "compare"
     summaries = {}
-    for label, extra in (("partitioned", []), ("monolithic", ["coupling.scheme=monolithic"])):
+    for label, extra in variants:
         case = load_case(name, [*overrides, *extra, f"output.directory={root}"])
-        if label == "partitioned" and case["coupling"]["scheme"] == "monolithic":
-            raise CaseError("coupling.scheme = 'monolithic': make compare runs the case partitioned against the "
-                            "monolithic reference; leave the scheme partitioned")
         case.name = label
         try:
             summaries[label] = run_case(case)
         except Exception:                   # its folder and summary.json say what happened
             summaries[label] = json.loads((root / label / "summary.json").read_text())
+    return summaries
+
+
+def report(run_pair, name: str, overrides: list[str]) -> int:
+    """The command of a paired study: ``run_pair(name, overrides)``, its scalar figures printed; exit code
+    2 for a case that cannot run, 1 for a failed run, else 0."""
+    try:
+        res = run_pair(name, overrides)
+    except CaseError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for k, v in res.items():
+        if isinstance(v, float):
+            print(f"  {k:42s} {v:.6g}")
+        elif not isinstance(v, (dict, list)):
+            print(f"  {k:42s} {v}")
+    return 0 if res.get("status") == "ok" else 1
+
+
+def run_pair(name: str, overrides: list[str]) -> dict:
+    base = load_case(name, overrides)
+    if base["scene"]["kind"] != "tensile" or not base["effects"]["flow"]:
+        raise CaseError(f"scene.kind = {base['scene']['kind']!r}: make compare needs a coupled tensile case "
+                        f"(effects.flow and effects.deformation)")
+    root = Path(base["output"]["directory"]) / name / "compare"
+    if base["coupling"]["scheme"] == "monolithic":
+        raise CaseError("coupling.scheme = 'monolithic': make compare runs the case partitioned against the "
+                        "monolithic reference; leave the scheme partitioned")
+    summaries = run_labelled(name, overrides, root,
+                             (("partitioned", []), ("monolithic", ["coupling.scheme=monolithic"])))
     hist = {k: _history(root / k) if (root / k / "history.h5").is_file() else None for k in summaries}
     if hist["partitioned"] is None or hist["monolithic"] is None:
         res = {"status": "failed", "errors": {k: s.get("error") for k, s in summaries.items()}}
@@ -152,14 +176,4 @@ def run_pair(name: str, overrides: list[str]) -> dict:
 
 
 def main(name: str, overrides: list[str]) -> int:
-    try:
-        res = run_pair(name, overrides)
-    except CaseError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    for k, v in res.items():
-        if isinstance(v, float):
-            print(f"  {k:42s} {v:.6g}")
-        elif not isinstance(v, (dict, list)):
-            print(f"  {k:42s} {v}")
-    return 0 if res.get("status") == "ok" else 1
+    return report(run_pair, name, overrides)

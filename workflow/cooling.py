@@ -17,13 +17,11 @@ nonlinear problem, so no split is exact; this one is the measured difference).
 """
 from __future__ import annotations
 
-import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
-from .compare import _history, plots
+from .compare import _history, plots, report, run_labelled
 from .config import CaseError, load_case
 from .output import write_json
 
@@ -73,20 +71,12 @@ def figure(path: Path, sp: dict, e1, name: str) -> None:
 
 
 def run_pair(name: str, overrides: list[str]) -> dict:
-    from .run import run_case
     base = load_case(name, overrides)
     if base["scene"]["kind"] != "tensile" or not base["effects"]["solidification"] or not base["effects"]["flow"]:
         raise CaseError(f"{name}: make cooling needs a coupled tensile case with effects.solidification = true "
                         f"(cases/gs094_cooling.toml)")
     root = Path(base["output"]["directory"]) / name / "cooling"
-    summaries = {}
-    for label, extra in (("cooling", []), ("isothermal", ISOTHERMAL)):
-        case = load_case(name, [*overrides, *extra, f"output.directory={root}"])
-        case.name = label
-        try:
-            summaries[label] = run_case(case)
-        except Exception:                   # its folder and summary.json say what happened
-            summaries[label] = json.loads((root / label / "summary.json").read_text())
+    summaries = run_labelled(name, overrides, root, (("cooling", []), ("isothermal", ISOTHERMAL)))
     ok = all(s.get("status") == "ok" for s in summaries.values())
     res = {"case": name, "status": "ok" if ok else "failed",
            "errors": {k: s.get("error") for k, s in summaries.items() if s.get("error")}}
@@ -106,14 +96,4 @@ def run_pair(name: str, overrides: list[str]) -> dict:
 
 
 def main(name: str, overrides: list[str]) -> int:
-    try:
-        res = run_pair(name, overrides)
-    except CaseError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    for k, v in res.items():
-        if isinstance(v, float):
-            print(f"  {k:42s} {v:.6g}")
-        elif not isinstance(v, (dict, list)):
-            print(f"  {k:42s} {v}")
-    return 0 if res.get("status") == "ok" else 1
+    return report(run_pair, name, overrides)

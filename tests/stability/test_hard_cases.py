@@ -109,7 +109,8 @@ def near_coincident_nuclei(tmp_path, monkeypatch):
 
 
 def test_near_coincident_nuclei(tmp_path, monkeypatch):
-    near_coincident_nuclei(tmp_path, monkeypatch)
+    h = near_coincident_nuclei(tmp_path, monkeypatch)      # (asserts trustworthy and the judge's stress)
+    assert np.all(h["verified"] == 1) and np.all(np.diff(h["stress"]) > 0)    # loaded, intact: rising
 
 
 @pytest.mark.yade
