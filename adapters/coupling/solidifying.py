@@ -17,11 +17,12 @@ increment, v*_c = (h_c(t) - h_c(t + dt)) / dt [m/s]. What the flow sees, per cha
 A channel that starts or ends the increment closed (w = 0, grains in contact) has no liquid to solidify:
 v*_c = 0 there. The liquid the increment turned into solid, dt sum 2 (1 + beta) v*_c A_c over the wet
 channels [m3] (beta = 0 without effects.shrinkage: the solid then takes the liquid's volume), closes the
-network's liquid balance (start = volume + compression + faces + crack + lost + solidified), and the two
-volumes the liquid pressure answers, the deformation's dt sum A_c (wdot_c + 2 v*_c) and the shrinkage's
-dt sum 2 beta v*_c A_c, are the two terms of RDG-type criteria (Rappaz, Drezet, Gremaud 1999).
-The grains' masses and the DEM step stay those of the start (the stiffer shear of thinner channels is
-within the mass scaling's margin: docs/coupling.md).
+network's liquid balance (start = volume + compression + faces + crack + lost + solidified; its test,
+tests/integration/test_cooling_tensile.py, fails by ~1% of the volume per increment without the + 2 v*
+of the walls' rate). The volumes the walls' opening gave, dt sum A_c (wdot_c + 2 v*_c), and the shrinkage
+drew, dt sum 2 beta v*_c A_c, go to the history; the split of the pressure drop is workflow/cooling.py's.
+The grains' masses and the DEM step stay those of the start (the stiffer shear of thinner channels,
+measured in docs/deformation.md).
 """
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ class SolidifyingChannels:
     else 0 (no source)."""
 
     def __init__(self, path, mech, flow=None, beta: float = 0.0):
-        self.path, self.mech, self.flow = path, mech, flow
+        self.path, self.mech = path, mech
         self.shrinkage = None if flow is None else flow.shrinkage
         self.beta = float(beta) if self.shrinkage is not None else 0.0
         self.time = 0.0
