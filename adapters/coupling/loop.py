@@ -256,7 +256,7 @@ class IncrementLoop:
         if self.flow is None:
             p_mech = self.mech_input(self.p_channel, self.torn)
             st = mech.advance(p_mech, self.torn, dt)
-            self._check_quasi_static(st, 0)
+            self._check_quasi_static(st, 0, self.torn)
             solid = None
             if self.solid is not None:      # (no liquid: only the clock, T and g_s)
                 solid = self.solid.volumes(st.width, self.width, np.zeros(self.C, bool), np.zeros(self.C), dt)
@@ -367,7 +367,7 @@ class IncrementLoop:
             total += 1
             if verified:
                 pinned_any = bool(np.any(~balanced & pinned))
-                self._check_quasi_static(st, n_new)
+                self._check_quasi_static(st, n_new, torn)
                 # the mechanics carried x: its uniform part is the accepted cluster pressure, the flow's
                 # deviation from its cluster mean (for these very widths) is the rest
                 # channels that opened during the increment join the cluster they connect to, and so take
@@ -454,13 +454,14 @@ class IncrementLoop:
         # must still balance to ~volume_tol x abs_tol in pressure)
         return dV / (motion + V * self.cp.abs_tol / self.K_l + 1e-300)
 
-    def _check_quasi_static(self, st, n_new):
+    def _check_quasi_static(self, st, n_new, torn):
         """An accepted increment must be quasi-static: the non-affine kinetic energy of the grains below
         mechanics.ke_ratio_max of their elastic energy (else it is retried with a shorter increment); and a
         static mechanics that regularises must not be a mechanism: its regularisation (the drag that holds
         grains nothing else holds) at most ``mechanism_ratio`` of its largest force, else the grains have no
         static equilibrium (the reference mechanics held a grain whose channels had all torn but one by its
-        drag, and moved it by millimetres: session 7). Checked once channels have torn."""
+        drag, and moved it by millimetres: session 7). Checked once channels have torn (``torn``, the
+        increment's torn set)."""
         if st.elastic > 0 and st.kinetic_state > self.ke_ratio_max * st.elastic:
             raise CouplingDiverged(f"not quasi-static: kinetic/elastic energy {st.kinetic_state / st.elastic:.3e} > "
                                    f"mechanics.ke_ratio_max = {self.ke_ratio_max:g}", n_new, "dynamic")
@@ -468,7 +469,7 @@ class IncrementLoop:
         # (only once channels have torn: before, the grains form a structure and the ratio is that of the
         # drag's weights, up to 0.03 with a near-coincident pair whose contact is 1e3 x stiffer)
         if (self.mechanism_ratio is not None and reg is not None and reg > self.mechanism_ratio
-                and bool(np.any(getattr(self.mech, "torn", False)))):
+                and bool(np.any(torn))):
             raise CouplingDiverged(f"the mechanics lost equilibrium (a mechanism: its regularisation carries {reg:.3g} "
                                    f"of its largest force > failure.mechanism_ratio = {self.mechanism_ratio:g})",
                                    n_new, "equilibrium")

@@ -18,7 +18,7 @@ def _scipy(network, box, **kw):
 
 SOLVERS = {"freefem": _freefem, "scipy": _scipy}
 # flow.linear_solver = "auto": FreeFEM factorises (UMFPACK) a problem with no pressure face
-# (FreeFemFlow.factorises) and iterates otherwise. Its Jacobi-preconditioned CG stops on a backward error
+# (base.factorises) and iterates otherwise. Its Jacobi-preconditioned CG stops on a backward error
 # that cannot see the uniform part of a closed network's pressure, which only the compressibility term
 # fixes: the network's liquid balance was off by up to 4.5e-4 of its volume per increment at rtol 1e-10,
 # against 1e-9 factorised. The factorisation costs the same up to 1000 grains (15 / 17 ms at 100, 0.26 /

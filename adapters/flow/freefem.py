@@ -18,7 +18,7 @@ import numpy as np
 
 from ..network import write_medit
 from ..process import SolverDied, SolverProcess
-from .base import BC_CODE, FlowProblem, FlowSolver, face_areas, factorises  # noqa: F401 (factorises: named here before)
+from .base import BC_CODE, FlowProblem, FlowSolver, face_areas, factorises
 
 PLUGIN_DIR = "/usr/lib/freefem++"   # Debian's libfreefem++ plugins; its .pref points elsewhere
 SCRIPT = Path(__file__).resolve().parents[2] / "freefem_scripts" / "lubrication.edp"

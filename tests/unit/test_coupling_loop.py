@@ -240,14 +240,13 @@ def test_an_accepted_state_of_a_regularised_mechanism_is_lost_equilibrium():
     loop = IncrementLoop.__new__(IncrementLoop)
     loop.ke_ratio_max, loop.mechanism_ratio = 1e-2, 1e-2
     st = SimpleNamespace(elastic=1.0, kinetic_state=0.0)
-    loop.mech = SimpleNamespace(last_regularisation=2e-3, torn=np.array([True, False]))
-    loop._check_quasi_static(st, 0)
+    torn = np.array([True, False])
+    loop.mech = SimpleNamespace(last_regularisation=2e-3)
+    loop._check_quasi_static(st, 0, torn)
     loop.mech.last_regularisation = 0.5
     with pytest.raises(CouplingDiverged, match="a mechanism") as exc:
-        loop._check_quasi_static(st, 3)
+        loop._check_quasi_static(st, 3, torn)
     assert exc.value.reason == "equilibrium" and exc.value.tears == 3
-    loop.mech.torn = np.array([False, False])         # before any tear the grains form a structure
-    loop._check_quasi_static(st, 0)
-    loop.mech.torn = np.array([True, False])
+    loop._check_quasi_static(st, 0, np.array([False, False]))   # before any tear the grains form a structure
     loop.mechanism_ratio = None                       # not checked (no failure settings given)
-    loop._check_quasi_static(st, 0)
+    loop._check_quasi_static(st, 0, torn)
