@@ -83,8 +83,15 @@ def test_resume_without_a_checkpoint_is_refused_in_one_line(tmp_path):
                                 f"output.checkpoint_every > 0 writes them)")
 
 
-def test_resuming_an_interrupted_run_keeps_it_in_previous_and_the_sweep_folder_in_place(tmp_path, reference):
-    p = start(tmp_path)
+def test_resuming_an_interrupted_run_keeps_it_in_previous_and_the_sweep_folder_in_place(tmp_path):
+    # 20 increments, so that the SIGTERM after the third always lands before the run ends (with the
+    # module's 6 the run could finish first on a loaded machine); its own uninterrupted reference
+    longer = ["mechanics.max_strain=0.02"]
+    (tmp_path / "ref").mkdir()
+    ref = run(tmp_path / "ref", longer)
+    assert ref.returncode == 0, ref.stderr[-2000:]
+    reference = (history(final(tmp_path / "ref")),)
+    p = start(tmp_path, longer)
     try:
         wait_increments(tmp_path, p, 3)
         p.send_signal(signal.SIGTERM)
@@ -95,7 +102,7 @@ def test_resuming_an_interrupted_run_keeps_it_in_previous_and_the_sweep_folder_i
     assert stopped["status"] == "interrupted"
     (final(tmp_path) / "sweep").mkdir()                 # another command's folder under results/gs094/
     (final(tmp_path) / "sweep" / "sweep.csv").write_text("rows")
-    r = run(tmp_path, resume=True)
+    r = run(tmp_path, longer, resume=True)
     assert r.returncode == 0, r.stderr[-2000:]
     assert summary(final(tmp_path))["status"] == "ok"
     assert same_history(history(final(tmp_path)), reference[0]) == []
