@@ -112,7 +112,9 @@ class Modules:
         solid = None
         if path is not None:
             from adapters.coupling.solidifying import SolidifyingChannels
-            solid = SolidifyingChannels(path, mech, flow, s.material.beta)
+            from adapters.mechanics import shear_h_min
+            solid = SolidifyingChannels(path, mech, flow, s.material.beta, h_min=shear_h_min(s.mechanics, self.ms),
+                                        area=self.ms.tess.facet_area[self.ms.channels.facet])
             self.assembled.append("solidification")
         if flow is not None and s.effects.compressibility:
             self.assembled.append("compressibility")         # the participant's increment problems have it

@@ -17,7 +17,9 @@ runs over the seeds are aggregated per output y of ``sweep.outputs`` (a figure o
 
 in the units of summary.json (Pa, strain [-]). Written under ``results/<case>/sweep/``: ``sweep.csv``
 (one row per point: swept values except the seed, n, n_failed, n_peak_at_end, <y>_mean, <y>_std), ``points.csv`` (one
-row per run: values, status, attempts, reason of a failure, wall times, outputs), ``sweep.h5`` (per run a
+row per run: values, status, attempts, reason of a failure, wall times, outputs), ``paired.csv`` (with two
+seeds or more: the step of each output between neighbouring values of the first swept key, paired by seed;
+``paired_steps``), ``sweep.h5`` (per run a
 group with the values, status, outputs and the run's whole history.h5), ``sweep.json`` (timings),
 ``sweep.log`` (a line per finished run) and the figure of ``sweep.figure`` (fig8.png, fig4.png, curves.png).
 
@@ -438,6 +440,46 @@ def aggregate(p: Plan) -> list[dict]:
     return rows
 
 
+def paired_steps(runs, spec: dict, outputs) -> list[dict]:
+    """The step of each output between neighbouring values of the first non-seed key, paired by seed.
+
+    For a series (one combination of the other non-seed keys), neighbours x_j < x_{j+1} and an output y,
+    over the seeds s whose runs of both values finished and report y:
+
+        d_s = y(x_{j+1}, s) - y(x_j, s),   d_mean = (1/m) sum_s d_s,   d_std = sample std of the d_s,
+        ratio = |d_mean| / d_std            (NaN for m < 2 or d_std = 0)
+
+    plus n_up / n_down (the seeds whose d_s is > 0 / < 0). The same microstructure at both values takes the
+    RVE's spread out of the step: a step is resolved when every seed moves the same way (the trend of
+    Fig. 8 against the spread of its points). Empty without a seed axis of at least two seeds."""
+    keys = [k for k in spec if k != SEED_KEY]
+    if not keys or len(spec.get(SEED_KEY, [])) < 2:
+        return []
+    x, others = keys[0], keys[1:]
+    table: dict = {}
+    for r in runs:
+        if r.status in ("ok", "skipped"):
+            table[(tuple(toml_value(r.values[k]) for k in others), r.values[x], r.values[SEED_KEY])] = r.summary
+    rows = []
+    for other in sorted({k[0] for k in table}):
+        xs = sorted({k[1] for k in table if k[0] == other})
+        for a, b in zip(xs, xs[1:]):
+            for y in outputs:
+                d = []
+                for seed in spec[SEED_KEY]:
+                    ya = _number(table.get((other, a, seed), {}).get(y))
+                    yb = _number(table.get((other, b, seed), {}).get(y))
+                    if ya is not None and yb is not None:
+                        d.append(yb - ya)
+                m = sum(d) / len(d) if d else float("nan")
+                sd = math.sqrt(sum((v - m) ** 2 for v in d) / (len(d) - 1)) if len(d) > 1 else float("nan")
+                rows.append({**dict(zip(others, other)), "from": a, "to": b, "output": y, "n_seeds": len(d),
+                             "step_mean": m, "step_std": sd, "n_up": sum(v > 0 for v in d),
+                             "n_down": sum(v < 0 for v in d),
+                             "ratio": abs(m) / sd if d and sd > 0 else float("nan")})
+    return rows
+
+
 def write_tables(p: Plan, rows: list[dict]) -> None:
     outputs = p.case["sweep"]["outputs"]
     with open(p.root / "sweep.csv", "w", newline="") as fh:
@@ -456,6 +498,12 @@ def write_tables(p: Plan, rows: list[dict]) -> None:
                    "case_hash": r.case_hash}
             row.update({k: r.summary.get(k) for k in fields if k in outputs or k in extra})
             w.writerow(row)
+    steps = paired_steps(p.runs, p.spec, outputs)
+    if steps:
+        with open(p.root / "paired.csv", "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(steps[0]))
+            w.writeheader()
+            w.writerows(steps)
 
 
 def write_h5(p: Plan) -> None:

@@ -21,8 +21,10 @@ network's liquid balance (start = volume + compression + faces + crack + lost + 
 tests/integration/test_cooling_tensile.py, fails by ~1% of the volume per increment without the + 2 v*
 of the walls' rate). The volumes the walls' opening gave, dt sum A_c (wdot_c + 2 v*_c), and the shrinkage
 drew, dt sum 2 beta v*_c A_c, go to the history; the split of the pressure drop is workflow/cooling.py's.
-The grains' masses and the DEM step stay those of the start (the stiffer shear of thinner channels,
-measured in docs/deformation.md).
+The grains' masses and the DEM step stay those of the start. What the thinner channels do to the shear
+stiffness goes to the history too: the growth of the summed channel shear stiffness over all channels,
+sum_c A_c / max(h_c(t), h_min) over its value at t = 0, and the largest growth of one channel [-]
+(docs/deformation.md).
 """
 from __future__ import annotations
 
@@ -33,9 +35,10 @@ class SolidifyingChannels:
     """``path`` with ``at_time(t)`` -> a state with ``half_width`` (C,) [m], ``gs`` [-] and ``temperature_K``
     [K]; ``mech`` the mechanics solver (``set_half_width``); ``flow`` the flow participant (None in a dry
     test); ``beta`` the shrinkage factor when the flow carries the 2 beta v* source (effects.shrinkage),
-    else 0 (no source)."""
+    else 0 (no source); ``h_min`` [m] the lower bound of h in the channel shear stiffness and ``area`` (C,)
+    [m2] the channels' areas (both only for the stiffness growth the history records)."""
 
-    def __init__(self, path, mech, flow=None, beta: float = 0.0):
+    def __init__(self, path, mech, flow=None, beta: float = 0.0, *, h_min: float, area):
         self.path, self.mech = path, mech
         self.shrinkage = None if flow is None else flow.shrinkage
         self.beta = float(beta) if self.shrinkage is not None else 0.0
@@ -43,6 +46,8 @@ class SolidifyingChannels:
         self.start = path.at_time(0.0)
         self.end = self.start
         self.v_star = np.zeros(len(self.start.half_width))
+        self.h_min, self.area = float(h_min), np.asarray(area, float)
+        self._ks0 = self.area / np.maximum(self.start.half_width, self.h_min)
 
     def prepare(self, dt: float) -> None:
         """The increment [time, time + dt]: the mechanics' half-widths at its end, v* over it."""
@@ -72,7 +77,14 @@ class SolidifyingChannels:
         return {"solidified": dt * float((2 * (1 + self.beta) * v * area)[wet].sum()),
                 "shrinkage": dt * float((2 * self.beta * v * area)[wet].sum()),
                 "deformation": float((((width - w_start) + 2 * v * dt) * area)[wet].sum()),
-                "temperature_K": float(self.end.temperature_K), "gs": float(self.end.gs)}
+                "temperature_K": float(self.end.temperature_K), "gs": float(self.end.gs), **self.stiffness_growth()}
+
+    def stiffness_growth(self) -> dict:
+        """The channel shear stiffness E_c A / (2 max(h, h_min)) at the increment's end against the start of
+        the test: summed over all channels, and the largest ratio of one channel [-]."""
+        ks = self.area / np.maximum(self.end.half_width, self.h_min)
+        return {"shear_stiffness_growth": float(ks.sum() / self._ks0.sum()),
+                "shear_stiffness_growth_max": float(np.max(ks / self._ks0))}
 
     def accept(self, dt: float) -> None:
         self.time += dt

@@ -30,6 +30,18 @@ def test_the_clock_and_g_s_follow_the_solidification_path(cooling):
     np.testing.assert_allclose(hist["temperature_K"], T0 - rate * t, rtol=1e-12)
     np.testing.assert_allclose(hist["gs"], [path.at_time(x).gs for x in t], rtol=1e-12)
     assert np.all(np.diff(hist["gs"]) > 0) and s["gs_end"] > case["solidification"]["target_gs"]
+    # the channel shear stiffness E_c A / (2 max(h, h_min)) grows as the channels thin: the history's growth
+    # is the path's half-widths at each increment's end against the start (same table, round-off)
+    from adapters.mechanics import shear_h_min
+    from workflow.config import load_case
+    ms = path.ms
+    area, h_min = ms.tess.facet_area[ms.channels.facet], shear_h_min(load_case("gs094_cooling", TINY).settings.mechanics, ms)
+    k0 = area / np.maximum(path.at_time(0.0).half_width, h_min)
+    k = [area / np.maximum(path.at_time(x).half_width, h_min) for x in t]
+    np.testing.assert_allclose(hist["shear_stiffness_growth"], [x.sum() / k0.sum() for x in k], rtol=1e-12)
+    np.testing.assert_allclose(hist["shear_stiffness_growth_max"], [np.max(x / k0) for x in k], rtol=1e-12)
+    assert np.all(np.diff(hist["shear_stiffness_growth"]) > 0)
+    assert 1 < s["shear_stiffness_growth_end"] <= s["shear_stiffness_growth_max_end"]
 
 
 def test_the_liquid_balance_closes_with_the_solidified_liquid(cooling):

@@ -40,20 +40,24 @@ def liquid_summary(rows) -> dict:
             "torn_liquid_lost_m3": float(L["lost"].sum())}
 
 
-SOLID = ("temperature_K", "gs", "shrinkage", "deformation", "solidified")
+SOLID = ("temperature_K", "gs", "shrinkage", "deformation", "solidified", "shear_stiffness_growth",
+         "shear_stiffness_growth_max")
+KEEP = ("temperature_K", "gs", "shear_stiffness_growth", "shear_stiffness_growth_max")    # no volume_ prefix
 
 
 def solid_columns(solid: dict | None) -> dict:
     """With solidification during the test: the history columns temperature_K [K], gs [-] at the end of the
-    increment and its volumes volume_shrinkage, volume_deformation, volume_solidified [m3]
+    increment, its volumes volume_shrinkage, volume_deformation, volume_solidified [m3] and the growth of the
+    channel shear stiffness since the start, summed and of the channel that grew most [-]
     (adapters/coupling/solidifying.py); nothing without."""
     if solid is None:
         return {}
-    return {(k if k in ("temperature_K", "gs") else f"volume_{k}"): float(solid[k]) for k in SOLID}
+    return {(k if k in KEEP else f"volume_{k}"): float(solid[k]) for k in SOLID}
 
 
 def solid_summary(rows, init_strain) -> dict:
-    """The cooling's figures: temperature and g_s at the end, and up to the first tear (or the end) the
+    """The cooling's figures: temperature, g_s and the shear stiffness growth at the end, and up to the first
+    tear (or the end) the
     liquid volumes the shrinkage drew and the walls' opening gave [m3] (in a closed box the walls close in:
     negative; the pressure split against the isothermal test is workflow/cooling.py's)."""
     if not rows or "gs" not in rows[0]:
@@ -62,6 +66,8 @@ def solid_summary(rows, init_strain) -> dict:
     sh = float(sum(r["volume_shrinkage"] for r in upto))
     de = float(sum(r["volume_deformation"] for r in upto))
     return {"temperature_end_K": rows[-1]["temperature_K"], "gs_end": rows[-1]["gs"],
+            "shear_stiffness_growth_end": rows[-1]["shear_stiffness_growth"],
+            "shear_stiffness_growth_max_end": rows[-1]["shear_stiffness_growth_max"],
             "shrinkage_volume_to_first_tear_m3": sh, "deformation_volume_to_first_tear_m3": de}
 
 
