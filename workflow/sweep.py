@@ -26,7 +26,8 @@ group with the values, status, outputs and the run's whole history.h5), ``sweep.
 Resume: a run whose directory holds summary.json with ``status = "ok"`` and the ``case_hash`` of the same
 resolved case (workflow.config.case_hash) is not run again. A failed run (non-zero exit, missing or
 failed summary, a lost worker) is submitted again ``sweep.retries`` times, then recorded with its
-reason (and sweep_failed.json in its directory, so that a later sweep of the same case does not run it
+reason; a run that ended with its own verdict on the case (``VERDICTS``: a guard, a coupling that could not
+be verified) is recorded at once, since it would fail the same way again (and sweep_failed.json in its directory, so that a later sweep of the same case does not run it
 again unless ``sweep.rerun_failed``); it never stops the other runs. A run cut short by an interrupted
 sweep has no such record and is run again.
 """
@@ -53,6 +54,9 @@ RUN_OUT = "run.out"                 # a run's terminal output, in its run direct
 LOOPBACK = "127.0.0.1"              # every socket of a LocalCluster listens here only
 FAILED_MARK = "sweep_failed.json"   # in a run directory: the sweep gave the run up (case_hash, reason, attempts)
 TAIL_CHARS = 300                    # characters of run.out quoted as the reason of a failure
+# a run's own verdict on its case (summary.json's error starts with one): the same resolved case fails the
+# same way again (the solvers are single-threaded and deterministic), so it is recorded, not retried
+VERDICTS = ("RunFailed", "CouplingDiverged", "NoEquilibrium")
 
 
 # ---------------------------------------------------------------------------------------------- spec
@@ -239,6 +243,15 @@ def run_point(case_ref: str, overrides: list, directory: str, case_name: str) ->
             "worker": f"{socket.gethostname()}:{os.getpid()}"}
 
 
+def retryable(run: Run, result: dict) -> bool:
+    """Whether a failed attempt is worth another: a lost worker, a crash, a kill, a solver that died or
+    timed out (the machine's doing) are; a run that ended with its own verdict on the case (an error of
+    VERDICTS in a summary.json of this case) is not."""
+    s = result.get("summary") or {}
+    return not (s.get("case_hash") == run.case_hash and s.get("status") == "failed"
+                and str(s.get("error", "")).startswith(VERDICTS))
+
+
 def judge(run: Run, result: dict) -> str:
     """'' if the run finished, else the reason it did not."""
     s = result.get("summary")
@@ -363,12 +376,12 @@ def execute(p: Plan, say, on_event=None) -> dict:
                 r = by_future.pop(fut)
                 try:
                     res = fut.result()
-                    reason = judge(r, res)
+                    reason, again = judge(r, res), retryable(r, res)
                     r.task_s, r.worker, r.summary = res["task_s"], res["worker"], res["summary"] or {}
                 except Exception as exc:          # the task itself died (a lost worker, ...)
-                    reason = f"{type(exc).__name__}: {exc}"
+                    reason, again = f"{type(exc).__name__}: {exc}", True
                 fut.release()
-                if reason and r.attempts <= sw["retries"]:
+                if reason and again and r.attempts <= sw["retries"]:
                     say(f"{r.name}: failed ({reason[:200]}); submitting again (attempt {r.attempts + 1})")
                     r.attempts += 1
                     nf = client.submit(run_point, p.case_ref, r.overrides, str(r.directory), r.case_name, pure=False)

@@ -1,4 +1,4 @@
-"""paired.csv: the step of an output between neighbouring swept values, paired by seed (workflow.sweep.paired_steps)."""
+"""Sweep tables and retries: paired.csv (workflow.sweep.paired_steps) and which failed runs are retried (retryable)."""
 import math
 
 from workflow.sweep import Run, paired_steps
@@ -40,3 +40,18 @@ def test_no_table_without_two_seeds():
     assert paired_steps([_run(0.90, 1, 1.0), _run(0.94, 1, 2.0)],
                         {"solidification.target_gs": [0.90, 0.94], "geometry.seed": [1]}, ["sigma_max_Pa"]) == []
     assert paired_steps([], {"geometry.seed": [1, 2]}, ["sigma_max_Pa"]) == []
+
+
+def test_a_runs_own_verdict_is_not_retried_and_a_crash_or_a_kill_is():
+    from workflow.sweep import retryable
+    run = Run("r", {}, [], None, "abc")
+
+    def result(summary):
+        return {"returncode": 1, "summary": summary, "tail": ""}
+    verdict = {"case_hash": "abc", "status": "failed", "error": "RunFailed: channel 1659 width 0.00139 m ..."}
+    assert not retryable(run, result(verdict))
+    assert not retryable(run, result({**verdict, "error": "CouplingDiverged: increment at strain 0.01 ..."}))
+    assert retryable(run, result(None))                                          # no summary: a crash
+    assert retryable(run, result({**verdict, "error": "Interrupted: stopped by SIGTERM"}))
+    assert retryable(run, result({**verdict, "error": "SolverTimeout: yade: the 'advance' call ..."}))
+    assert retryable(run, result({**verdict, "case_hash": "other"}))            # another case: not its verdict
