@@ -209,6 +209,18 @@ def _rel(a: float, b: float) -> float | None:
     return abs(a - b) / abs(b) if b != 0 else None
 
 
+def own_figures(hs: list) -> dict:
+    """A point's own figures from the histories of its finished runs (means over them; the sample std of
+    sigma_max over two or more), without errors: for a row whose reference, or one of whose seeds, failed."""
+    fs = [figures(h) for h in hs]
+    init = [f["init"] for f in fs]
+    return {"sigma_max_Pa": float(np.mean([f["sigma_max"] for f in fs])),
+            "sigma_max_std_Pa": float(np.std([f["sigma_max"] for f in fs], ddof=1)) if len(fs) > 1 else None,
+            "strain_at_sigma_max": float(np.mean([f["eps_sigma"] for f in fs])),
+            "crack_initiation_strain": float(np.mean(init)) if None not in init else None,
+            "final_strain": float(np.mean([f["final"] for f in fs]))}
+
+
 def errors(hs: list, hr: list, increment: float) -> dict:
     """The errors of the histories ``hs`` (one per seed) against the reference histories ``hr`` (module
     docstring); means over the members of each list. Keys with None do not apply."""
@@ -283,12 +295,16 @@ def rows_of(study: Study) -> list[dict]:
         for k in COST:
             vals = [r.summary[k] for r in ok if _finite(r.summary.get(k))]
             row[k] = float(np.mean(vals)) if vals else None
-        if len(ok) < len(pt.runs):
-            row["status"] = "failed"
-            row["note"] = "; ".join(f"{r.name}: {r.reason[:200]}" for r in pt.runs if r.status == "failed")
-        elif len(ref_ok) < len(pt.ref_runs):
-            row["status"] = "reference failed"
-            row["note"] = "; ".join(f"{r.name}: {r.reason[:200]}" for r in pt.ref_runs if r.status == "failed")
+        if len(ok) < len(pt.runs) or len(ref_ok) < len(pt.ref_runs):
+            # no errors; the figures of the runs that finished (n_ok of n_runs), so that a seeded point
+            # still gives its mean and spread
+            own = len(ok) < len(pt.runs)
+            row["status"] = "failed" if own else "reference failed"
+            row["note"] = "; ".join(f"{r.name}: {r.reason[:200]}" for r in (pt.runs if own else pt.ref_runs)
+                                    if r.status == "failed")
+            hs = [read_history(r) for r in ok]
+            if hs and all(h is not None for h in hs):
+                row.update(own_figures(hs))
         else:
             hs, hr = [read_history(r) for r in ok], [read_history(r) for r in ref_ok]
             if any(h is None for h in hs + hr):

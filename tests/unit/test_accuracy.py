@@ -157,3 +157,15 @@ def test_accuracy_driver_on_the_tiny_scene(tmp_path):
     # a second call finds every run finished (case_hash) and runs nothing
     res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0 and "3 runs finished earlier" in res.stderr, res.stderr[-2000:]
+
+
+def test_a_point_without_errors_still_gives_its_own_figures_over_the_runs_that_finished():
+    from workflow.accuracy import own_figures
+    a = _hist([1e-3, 2e-3, 3e-3], [1.0, 3.0, 2.0], [-1.0, -2.0, -2.0], [[0, 0, 0], [0, 1, 0], [0, 1, 1]])
+    b = _hist([1e-3, 2e-3], [2.0, 1.0], [-1.0, -1.0], [[1, 0, 0], [1, 0, 0]])
+    f = own_figures([a, b])
+    assert f["sigma_max_Pa"] == pytest.approx(2.5) and f["sigma_max_std_Pa"] == pytest.approx(math.sqrt(0.5))
+    assert f["strain_at_sigma_max"] == pytest.approx(1.5e-3) and f["crack_initiation_strain"] == pytest.approx(1.5e-3)
+    assert f["final_strain"] == pytest.approx(2.5e-3)
+    one = own_figures([a])
+    assert one["sigma_max_std_Pa"] is None and one["crack_initiation_strain"] == pytest.approx(2e-3)
