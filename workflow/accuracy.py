@@ -385,6 +385,7 @@ def plot_pareto(path: Path, rows: list[dict], err: str, flag: str, ylabel: str, 
                    if r["status"] == "reference" and _finite(r["wall_s"])})
     refs += sorted({f"{r['reference']} ({r['reference_wall_s']:.0f} s)" for r in rows
                     if r["reference"].startswith("coupling.scheme=monolithic") and _finite(r["reference_wall_s"])})
+    refs = list(dict.fromkeys(refs))      # the monolithic run is both a knob's value and the others' judge
     foot = ["references (error 0 by construction, not drawn): " + ", ".join(refs)] if refs else []
     foot += ["error 0 (not drawn): " + ", ".join(zero)] if zero else []
     if foot:
