@@ -26,9 +26,10 @@ group with the values, status, outputs and the run's whole history.h5), ``sweep.
 Resume: a run whose directory holds summary.json with ``status = "ok"`` and the ``case_hash`` of the same
 resolved case (workflow.config.case_hash) is not run again. A failed run (non-zero exit, missing or
 failed summary, a lost worker) is submitted again ``sweep.retries`` times, then recorded with its
-reason; a run that ended with its own verdict on the case (``VERDICTS``: a guard, a coupling that could not
-be verified) is recorded at once, since it would fail the same way again (and sweep_failed.json in its directory, so that a later sweep of the same case does not run it
-again unless ``sweep.rerun_failed``); it never stops the other runs. A run cut short by an interrupted
+reason (and sweep_failed.json in its directory, so that a later sweep of the same case does not run it
+again unless ``sweep.rerun_failed``); a run that ended with its own verdict on the case (``VERDICTS``: a
+guard, a coupling that could not be verified) is recorded at once, since it would fail the same way
+again. A failure never stops the other runs. A run cut short by an interrupted
 sweep has no such record and is run again.
 """
 from __future__ import annotations
