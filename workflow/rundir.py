@@ -212,6 +212,14 @@ def _on_signal(signum, frame):
     raise Interrupted(signum)
 
 
+def raise_if_interrupted() -> None:
+    """Raise :class:`Interrupted` again if a signal fired but the run goes on: its exception was raised
+    where Python ignores exceptions (a ``__del__``, a weakref or GC callback: "Exception ignored in ..."),
+    and the handler ignores later signals once one has fired. Called between increments."""
+    if _SIG["active"] and _SIG["fired"] is not None and not _SIG["defer"]:
+        raise Interrupted(_SIG["fired"])
+
+
 @contextlib.contextmanager
 def interrupts_raise():
     """SIGTERM/SIGINT -> :class:`Interrupted` raised once in the main thread, for the ``with`` body."""

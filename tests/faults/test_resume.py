@@ -95,11 +95,11 @@ def test_resuming_an_interrupted_run_keeps_it_in_previous_and_the_sweep_folder_i
     try:
         wait_increments(tmp_path, p, 3)
         p.send_signal(signal.SIGTERM)
-        p.communicate(timeout=30)
+        _, err = p.communicate(timeout=30)
     finally:
         p.kill()
     stopped = summary(final(tmp_path))
-    assert stopped["status"] == "interrupted"
+    assert stopped["status"] == "interrupted", err[-3000:]
     (final(tmp_path) / "sweep").mkdir()                 # another command's folder under results/gs094/
     (final(tmp_path) / "sweep" / "sweep.csv").write_text("rows")
     r = run(tmp_path, longer, resume=True)

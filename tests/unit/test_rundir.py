@@ -180,3 +180,24 @@ def test_a_signal_that_reaches_another_thread_waits_for_the_deferred_block_to_en
             done.append("after the block")       # not reached: the held signal is raised at the block's end
     t.join()
     assert done == ["body finished"]
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_a_signal_whose_exception_was_swallowed_is_raised_again_between_increments():
+    import os
+    import signal
+    import time
+
+    from workflow.rundir import Interrupted, interrupts_raise, raise_if_interrupted
+
+    class Swallows:
+        def __del__(self):                    # Python ignores an exception raised here
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)                  # the handler runs (and raises) inside this call
+
+    with interrupts_raise():
+        raise_if_interrupted()                # nothing fired: nothing raised
+        Swallows()                            # freed at once: the SIGTERM's Interrupted is swallowed
+        with pytest.raises(Interrupted, match="SIGTERM"):
+            raise_if_interrupted()
+    raise_if_interrupted()                    # outside a run: nothing

@@ -25,6 +25,7 @@ from adapters.mechanics import increment_time
 
 from .. import checkpoint
 from ..guards import check_increment
+from ..rundir import raise_if_interrupted
 from .fracture import FractureCriterion
 from .recorder import TensileRecorder
 
@@ -70,6 +71,7 @@ def run(ctx) -> dict:
 
     try:
         while strain < mech_cfg["max_strain"] - 1e-12:
+            raise_if_interrupted()             # a SIGTERM whose exception was swallowed still ends the run
             dt = min(dt0, (mech_cfg["max_strain"] - strain) / rate)
             try:
                 res = loop.step(dt)
