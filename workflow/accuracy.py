@@ -226,20 +226,17 @@ def errors(hs: list, hr: list, increment: float) -> dict:
     docstring); means over the members of each list. Keys with None do not apply."""
     fs, fr = [figures(h) for h in hs], [figures(h) for h in hr]
     mean = lambda xs: float(np.mean(xs))  # noqa: E731
-    sig, sig_r = mean([f["sigma_max"] for f in fs]), mean([f["sigma_max"] for f in fr])
-    eps, eps_r = mean([f["eps_sigma"] for f in fs]), mean([f["eps_sigma"] for f in fr])
-    out = {"sigma_max_Pa": sig, "sigma_max_std_Pa": float(np.std([f["sigma_max"] for f in fs], ddof=1)) if len(fs) > 1 else None,
-           "sigma_max_rel_error": _rel(sig, sig_r), "strain_at_sigma_max": eps,
-           "strain_at_sigma_max_rel_error": _rel(eps, eps_r), "final_strain": mean([f["final"] for f in fs])}
+    out = own_figures(hs)
+    sig_r, eps_r = mean([f["sigma_max"] for f in fr]), mean([f["eps_sigma"] for f in fr])
+    out.update(sigma_max_rel_error=_rel(out["sigma_max_Pa"], sig_r),
+               strain_at_sigma_max_rel_error=_rel(out["strain_at_sigma_max"], eps_r))
     init, init_r = [f["init"] for f in fs], [f["init"] for f in fr]
     notes = []
     if None in init or None in init_r:
-        out["crack_initiation_strain"] = mean(init) if None not in init else None
         out["crack_initiation_error_increments"] = None
         notes.append("no tear in " + " and ".join(w for w, xs in (("the run", init), ("the reference", init_r))
                                                    if None in xs))
     else:
-        out["crack_initiation_strain"] = mean(init)
         out["crack_initiation_error_increments"] = abs(mean(init) - mean(init_r)) / increment
     # mean pressure at equal strain: on the reference's strains up to the last strain every run reached
     common = min(f["final"] for f in fs + fr)
