@@ -3,9 +3,9 @@ adapters/wire.py) without YADE: the partner process of tests/unit/test_yade_adap
 
 Answers: setup -> [N, C, dt_step, mean mass]; advance -> the ten arrays of the real server, with the
 width w = 2 h0 + 1e-12 p_rel [m], the clock advanced by n_steps x step and misc = (kinetic max, elastic,
-time, kinetic end, settle steps, unbalanced force ratio, DEM steps); save/restore keep the clock; quit ends. A pressure above 1e9 Pa is
-answered with an error, a pressure of exactly -1 Pa with a non-finite width. Every advance's control
-array is appended to the file named by $MOCK_YADE_LOG (one line of numbers).
+time, kinetic end, settle steps, unbalanced force ratio, DEM steps, largest grain's ratio, its index);
+save/restore keep the clock; quit ends. A pressure above 1e9 Pa is answered with an error, a pressure
+of exactly -1 Pa with a non-finite width. Every advance's control array is appended to the file named by $MOCK_YADE_LOG (one line of numbers).
 """
 import os
 import sys
@@ -35,7 +35,7 @@ def main():
             state["time"] += ctrl[0] * ctrl[3]
             N, C = len(state["pos"]), len(state["h0"])
             width = np.where(p == -1.0, np.nan, 2 * state["h0"] + 1e-12 * p)
-            misc = np.array([1e-9, 1e-6, state["time"], 2e-10, 0.0, 1e-4, ctrl[0]])
+            misc = np.array([1e-9, 1e-6, state["time"], 2e-10, 0.0, 1e-4, ctrl[0], 1e-3, 0])
             send("ok", [width, np.zeros(C), np.zeros(C), np.zeros(C), np.zeros((N, 3)), state["pos"], misc,
                         np.zeros((C, 3)), np.zeros((0, 3)), np.tile(np.eye(3).ravel(), N)])
         elif word == "save":

@@ -282,7 +282,8 @@ class Scene:
           until the unbalanced force ratio (:meth:`unbalanced`) is at most ``eq_tol`` and kinetic/elastic
           at most ``ke_tol``, checked every ``eq_every`` steps, at most ``settle_max`` steps (:meth:`hold`).
         Returns what :meth:`observe` returns, misc extended by (settle or hold steps, unbalanced force
-        ratio of the end state, DEM steps taken)."""
+        ratio of the end state, DEM steps taken, the largest grain's unbalanced force ratio and that
+        grain's index: :meth:`unbalanced`)."""
         O = self.O
         if dt_step > 0:
             O.dt = float(dt_step)      # a shortened increment keeps its step count (masses stay as set up)
@@ -307,25 +308,27 @@ class Scene:
             if settle_max > 0 and ke_end > ke_tol * self.elastic():
                 ke_end, settled = self.settle(int(settle_max), ke_tol)
             taken = n_steps + settled
-        unbalanced = self.unbalanced()
+        unbalanced, worst, grain = self.unbalanced(largest=True)
         if relax_dt > 0:
             self.relax(relax_dt)
         out = self.observe(ke_max, ke_end)
-        out[6] = np.append(out[6], [settled, unbalanced, taken])
+        out[6] = np.append(out[6], [settled, unbalanced, taken, worst, grain])
         return out
 
     def free_mask(self):
         """(N, 3) bool: the translational degrees of freedom no support holds."""
         return ~self.blocked
 
-    def unbalanced(self):
+    def unbalanced(self, largest=False):
         """Unbalanced force ratio of the state, YADE's measure (utils.unbalancedForce) restricted to what
         the supports leave free: the mean over grains with a free degree of freedom of
         |F_i,free| + |T_i,free| / l_i (total force and moment about the nucleus of contact, shear and
         pressure forces, with the components a support carries removed; l_i the grain's longest centre
         line) over the mean |F_n + F_s| of the channels carrying a contact or shear force [-]. 0 is
         static equilibrium. YADE's own function counts the support reactions of blocked components as
-        unbalanced, hence this one (one pass over the bodies and interactions, ~1 ms at 100 grains)."""
+        unbalanced, hence this one (one pass over the bodies and interactions, ~1 ms at 100 grains).
+        ``largest``: (mean ratio, the largest grain's |F_i,free| + |T_i,free| / l_i over the same mean
+        channel force, that grain's index; -1 when no grain is free)."""
         O = self.O
         f = O.forces
         F = np.array([tuple(f.f(a) + f.f(b)) for a, b in zip(self.mem_n, self.mem_s)]) + self.permF
@@ -339,10 +342,15 @@ class Scene:
             np.array([i.phys.shearForce.norm() for i in self.Is])
         fc = fc[fc > 0]
         if not has_free.any():
-            return 0.0
+            return (0.0, 0.0, -1) if largest else 0.0
         if len(fc) == 0:
-            return 0.0 if not res[has_free].any() else float("inf")
-        return float(res[has_free].mean() / fc.mean())
+            mean = worst = 0.0 if not res[has_free].any() else float("inf")
+        else:
+            mean = float(res[has_free].mean() / fc.mean())
+            worst = float(res[has_free].max() / fc.mean())
+        if not largest:
+            return mean
+        return mean, worst, int(np.flatnonzero(has_free)[np.argmax(res[has_free])])
 
     def predicted_velocity(self):
         """The predicted velocity field of the increment about to start, (N, 3) translations [m/s] and

@@ -145,8 +145,10 @@ class MechanicsSolver(Closable):
     MechScene it solves; ``last_regularisation`` is the largest regularisation force over the largest
     contact force of the last advance, for solvers that regularise (None otherwise);
     ``dem_steps_taken`` the DEM steps of all advances of this process and ``dem_advances`` their number,
-    for solvers that step (None otherwise); ``last_dem_steps`` the DEM steps and ``last_unbalanced`` the
-    unbalanced force ratio of the last advance's end state (DEM solvers; NaN otherwise)."""
+    for solvers that step (None otherwise); ``last_dem_steps`` the DEM steps, ``last_unbalanced`` the
+    unbalanced force ratio of the last advance's end state (the mean over the free grains) and
+    ``last_unbalanced_grain`` the largest grain's (DEM solvers; NaN otherwise), ``last_unbalanced_at``
+    that grain (-1: none)."""
 
     name = "abstract"
     scene: MechScene
@@ -154,6 +156,8 @@ class MechanicsSolver(Closable):
     dem_steps_taken: int | None = None
     dem_advances: int = 0
     last_unbalanced: float = float("nan")
+    last_unbalanced_grain: float = float("nan")
+    last_unbalanced_at: int = -1
     last_dem_steps: float = float("nan")
 
     def grain_von_mises(self, st: MechState, p_rel) -> np.ndarray:

@@ -52,7 +52,8 @@ class YadeMechanics(MechanicsSolver):
         if equilibrium and not (self.eq_tol > 0 and self.eq_every >= 1):
             raise ValueError(f"equilibrium stepping needs a tolerance > 0 and >= 1 step between checks, got "
                              f"{equilibrium!r}")
-        self.last_unbalanced = float("nan")
+        self.last_unbalanced = self.last_unbalanced_grain = float("nan")
+        self.last_unbalanced_at = -1
         self.dem_steps_taken, self.dem_advances = 0, 0
         self.viscoplastic = bool(viscoplastic)
         # one OpenMP thread: YADE's parallel loops busy-wait, and at these sizes threads only contend
@@ -96,6 +97,7 @@ class YadeMechanics(MechanicsSolver):
         self.last_settle_steps = int(misc[4])
         self.last_unbalanced = float(misc[5])
         self.last_dem_steps = int(misc[6])
+        self.last_unbalanced_grain, self.last_unbalanced_at = float(misc[7]), int(misc[8])
         self.dem_steps_taken += self.last_dem_steps
         self.dem_advances += 1
         for name in ("width", "grain_force"):

@@ -3,7 +3,8 @@
 Per accepted increment: a row of history.h5 (strain, stress [Pa], mean and minimum liquid pressure over
 the intact channels [Pa], p_c,max [Pa], torn count, iterations, residuals, halvings, energies [J], the
 largest overlap [m], volume residual, verified and pinned flags, the DEM steps of the accepted state's
-advance and its unbalanced force ratio [-] (NaN for a solver without DEM), the liquid balance liquid_start,
+advance and its unbalanced force ratios, the mean over the free grains and the largest grain's [-] (NaN
+for a solver without DEM), the liquid balance liquid_start,
 _volume, _compression, _faces, _delivered, _crack, _lost [m3] (FlowParticipant.liquid_balance; NaN without
 flow)), each grain's von Mises stress [Pa],
 the torn flags and the increment at which each channel tore; the ParaView time series
@@ -99,7 +100,8 @@ class TensileRecorder:
                       kinetic=st.kinetic_max, elastic=st.elastic, stress_y=st.stress(scene, 3) if self.stress_y else np.nan,
                       residuals=res.residuals, max_overlap=float(st.overlap.max()) if len(st.overlap) else 0.0,
                       volume_residual=res.volume_residual, verified=float(res.verified), pinned=float(res.pinned),
-                      limit_tears=res.limit_tears, unbalanced=mech.last_unbalanced, dem_steps=mech.last_dem_steps,
+                      limit_tears=res.limit_tears, unbalanced=mech.last_unbalanced,
+                      unbalanced_grain=mech.last_unbalanced_grain, dem_steps=mech.last_dem_steps,
                       **liquid_columns(res.liquid), **solid_columns(res.solid))
         self.tear_increment[res.torn & (self.tear_increment < 0)] = len(self.hist.rows) - 1
         self.vm_hist.append(mech.grain_von_mises(st, res.p_mech))
@@ -185,6 +187,7 @@ class TensileRecorder:
             summary["dem_steps_per_advance_mean"] = self.mech.dem_steps_taken / self.mech.dem_advances
             summary["dem_steps_accepted_max"] = int(max(r["dem_steps"] for r in rows))
             summary["unbalanced_force_max"] = float(max(r["unbalanced"] for r in rows))
+            summary["unbalanced_grain_max"] = float(max(r["unbalanced_grain"] for r in rows))
         if self.reg:
             summary["regularisation"] = mech_cfg["regularisation"]
             summary["regularisation_force_ratio_max"] = float(max(self.reg))
