@@ -436,8 +436,12 @@ class Scene:
         """Hold the supports still and step on (no physical time passes) until the non-affine kinetic
         energy is below ke_tol of the elastic energy, at most settle_max steps: the quasi-static state of
         the increment's end position, reached by damping (Cundall's, and kinetic damping per block of
-        steps) rather than by a longer increment."""
+        steps) rather than by a longer increment. The steps are of the set-up step dt0 whatever the
+        increment's: no physical time passes with the supports held, and with the masses scaled to dt0
+        a settle at a halved increment's shorter step would need as many times more steps to come to
+        rest (at 1/16 of dt0 after four halvings, 2000 steps damp what 125 steps of dt0 do)."""
         O, V3 = self.O, self.V3
+        dt_increment, O.dt = O.dt, self.dt0
         moving = [i for i in range(self.N) if self.blocked[i].any() and np.any(self.vimp[i][self.blocked[i]] != 0)]
         for i in moving:
             O.bodies[self.clump[i]].state.vel = V3(*[0.0 if self.blocked[i][k] else float(O.bodies[self.clump[i]].state.vel[k])
@@ -459,6 +463,7 @@ class Scene:
         for i in moving:
             st = O.bodies[self.clump[i]].state
             st.vel = V3(*[float(self.vimp[i][k]) if self.blocked[i][k] else float(st.vel[k]) for k in range(3)])
+        O.dt = dt_increment
         return ke, done
 
     def relax(self, dt):
