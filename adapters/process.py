@@ -54,6 +54,20 @@ class SolverTimeout(SolverDied):
 
 _WATCH: dict = {}
 
+# wall time the coordinator spent in exchanges with each solver (by name: "YADE", "FreeFEM") since the last
+# reset_waits(): the request, the solver's work and the reply [s]
+_WAITS: dict = {}
+
+
+def reset_waits() -> None:
+    """Start the per-solver wait clocks of a run from zero."""
+    _WAITS.clear()
+
+
+def waits() -> dict:
+    """{solver name: wall time spent in its exchanges since reset_waits() [s]}."""
+    return dict(_WAITS)
+
 
 def configure_watchdog(settings: dict) -> None:
     """Set the watchdog keys (the case's ``[watchdog]`` table: timeout_s, cost_factor, min_s, startup_s)."""
@@ -130,7 +144,10 @@ class SolverProcess:
         self.rfd = None
 
     def open_pipes(self, child_reads_first: bool = True) -> None:
-        """Open both FIFOs in the order the child opens them; fail if the child dies meanwhile."""
+        """Open both FIFOs in the order the child opens them; fail if the child dies meanwhile. (The wait
+        for the child's start-up counts as time spent on the solver.)"""
+        import time
+        t0 = time.monotonic()
         order = ("w", "r") if child_reads_first else ("r", "w")
         for which in order:
             path = self.to_child if which == "w" else self.from_child
@@ -140,6 +157,7 @@ class SolverProcess:
                 self.wfd = fd
             else:
                 self.rfd = fd
+        _WAITS[self.name] = _WAITS.get(self.name, 0.0) + time.monotonic() - t0
 
     def deadline_for(self, call: str) -> tuple[float, str]:
         """Deadline of ``call`` [s] and how it was set."""
@@ -163,6 +181,7 @@ class SolverProcess:
             yield
         finally:
             self._deadline = None
+            _WAITS[self.name] = _WAITS.get(self.name, 0.0) + time.monotonic() - t0
         self.costs[name] = max(self.costs.get(name, 0.0), time.monotonic() - t0)
 
     def _missed(self):

@@ -5,6 +5,10 @@ flow:      per solve at N = 1000 and 8000 grains (the paper's 100 um grains), wa
            of an echo request (the same arrays both ways, no assembly, no solve).
 mechanics: ms per DEM step and s per 1e-4 strain at N = 100, 500, 1000 (lumped model), cost exponent.
 coupling:  wall time and iterations of the gs094 scene to a strain of 0.005 with each accelerator.
+scaling:   the coupled tensile test (gs094, YADE + FreeFEM) at N = 100, 400, 1000 grains to a strain of 0.005:
+           wall per increment, coupling iterations, DEM steps per advance, the shares of the wall time spent
+           waiting on YADE, on FreeFEM and in the coordinator, and the cost exponent in N.
+fracture:  the same test at 1000 grains to bulk fracture (not in the default list: 15-30 min).
 accuracy:  what accuracy costs: the same run with finer DEM steps, tighter coupling tolerances, finer flow meshes.
 mesh:      the flow mesh (benchmarks/mesh.py): nodes, build and solve time per refinement, convergence of
            the permeability and of one coupled increment, Richardson estimates and the fan mesh's error.
@@ -123,6 +127,60 @@ def bench_coupling(strain=0.005):
     return rows
 
 
+def _sized(n, strain=None, extra=()):
+    """The gs094 case at ``n`` grains in the box of the paper's grain size (1e-4 n^(1/3) m), seed 1."""
+    from workflow.config import load_case
+    L = 1e-4 * n ** (1 / 3)
+    more = [f"mechanics.max_strain={strain}"] if strain is not None else []
+    return load_case("gs094", [f"geometry.n_grains={n}", f"geometry.box=[{L:.6g},{L:.6g},{L:.6g}]", "geometry.seed=1",
+                               "output.png=false", "output.fields_at_strains=[]",
+                               f"output.directory=\"{OUT / 'runs' / f'n{n}'}\""] + more + list(extra))
+
+
+def _cost_row(n, s):
+    """The figures of a coupled run ``s`` (its summary) that say where its time went."""
+    waits = s.get("solver_wait_s", {})
+    wall, inc = s["wall_s"], max(1, s["increments"])
+    yade, ff = waits.get("YADE", 0.0), waits.get("FreeFEM", 0.0)
+    return {"n_grains": n, "status": s["status"], "increments": s["increments"], "wall_s": wall,
+            "wall_per_increment_s": wall / inc, "iterations_mean": s["coupling_iterations_mean"],
+            "dem_steps_per_advance": s.get("dem_steps_per_advance_mean", float("nan")),
+            "wall_per_iteration_s": wall / (inc * s["coupling_iterations_mean"]),
+            "share_yade": yade / wall, "share_freefem": ff / wall, "share_coordinator": 1 - (yade + ff) / wall}
+
+
+def bench_scaling(sizes=(100, 400, 1000), strain=0.005):
+    """The coupled test's cost against the grain count, before the first tear (strain 0.005: 10 increments)."""
+    from workflow.run import run_case
+    rows = []
+    for n in sizes:
+        s = run_case(_sized(n, strain))
+        rows.append(_cost_row(n, s))
+        print(json.dumps(rows[-1]), flush=True)
+    if len(rows) > 1:
+        x = np.log([r["n_grains"] for r in rows])
+        for key in ("wall_per_increment_s", "wall_per_iteration_s"):
+            expo = float(np.polyfit(x, np.log([r[key] for r in rows]), 1)[0])
+            for r in rows:
+                r[f"exponent_{key}"] = expo
+    return rows
+
+
+def bench_fracture(n=1000):
+    """The coupled test at ``n`` grains to bulk fracture (or to whatever ends it): cost and outcome."""
+    from workflow.run import run_case
+    try:
+        s = run_case(_sized(n))
+    except Exception as exc:                    # a failed run is a result too; its summary is on disk
+        s = json.loads((OUT / "runs" / f"n{n}" / "gs094" / "summary.json").read_text())
+        s.setdefault("error", f"{type(exc).__name__}: {exc}")
+    row = _cost_row(n, s)
+    row.update({k: s.get(k) for k in ("end", "sigma_max_Pa", "crack_initiation_strain", "strain_at_sigma_max",
+                                      "final_strain", "halvings", "kinetic_to_elastic_max", "error") if k in s})
+    print(json.dumps(row), flush=True)
+    return [row]
+
+
 ACCURACY_KNOBS = (("mechanics.steps_per_increment", (250, 500, 1000, 2000, 4000)),
                   ("coupling.abs_tol", (1e4, 1e3, 1e2, 1e1, 1.0)),
                   ("flow.mesh_size", (0.0, 0.5, 0.25, 0.125)))     # 0 = the centroid fan, coarsest
@@ -182,12 +240,13 @@ def table(rows):
 
 def main(argv):
     from .mesh import bench_mesh
-    which = argv or ["flow", "mechanics", "coupling", "accuracy", "mesh"]
+    which = argv or ["flow", "mechanics", "coupling", "scaling", "accuracy", "mesh"]
     OUT.mkdir(parents=True, exist_ok=True)
     report = [f"# Benchmarks ({time.strftime('%Y-%m-%d %H:%M')}, {__import__('os').cpu_count()} cores)"]
     for name in which:
         rows = {"flow": bench_flow, "mechanics": bench_mechanics, "coupling": bench_coupling,
-                "accuracy": bench_accuracy, "mesh": bench_mesh}[name]()
+                "scaling": bench_scaling, "fracture": bench_fracture, "accuracy": bench_accuracy,
+                "mesh": bench_mesh}[name]()
         (OUT / f"{name}.json").write_text(json.dumps(rows, indent=2))
         if isinstance(rows, dict):     # a benchmark with several tables
             report += [f"\n## {name}\n"] + [f"\n### {sub}\n\n{table(r)}" for sub, r in rows.items()]

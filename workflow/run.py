@@ -60,10 +60,11 @@ def run_case(case: Case, resume: bool = False) -> dict:
 
 
 def _run(case: Case, rd: RunDir, resume: bool) -> dict:
-    from adapters.process import clean_stale_dirs, configure_watchdog, kill_all
+    from adapters.process import clean_stale_dirs, configure_watchdog, kill_all, reset_waits, waits
     from .checkpoint import prepare_resume
     from .solidification import solidify
     t0 = time.perf_counter()
+    reset_waits()
     removed = clean_stale_dirs()
     left = rd.leftover()
     restart = prepare_resume(case, rd) if resume else None      # CaseError when there is nothing to resume
@@ -129,6 +130,9 @@ def _run(case: Case, rd: RunDir, resume: bool) -> dict:
             if modules is not None:
                 modules.close()
             summary["wall_s"] = time.perf_counter() - t0
+            # where the wall time went: waiting on each solver process (start-up included), the rest is the
+            # coordinator's own work (solidification, the loop, the failure rule, output) and in-process solvers
+            summary["solver_wait_s"] = waits()
             summary["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")    # names it in <case>.previous/ later
             mono = case["coupling"]["scheme"] == "monolithic" and case["effects"]["deformation"]
             summary["solvers"] = {

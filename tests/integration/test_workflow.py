@@ -23,6 +23,9 @@ def test_smoke_writes_the_outputs_and_starts_only_freefem(tmp_results):
                 "permeability_m2", "KSs2", "carman_kozeny", "max_pressure_drop_Pa", "flow_solver"):
         assert key in saved, key
     assert saved["status"] == "ok" and s["solvers_started"] == ["flow:freefem"]   # never YADE
+    # the wall time spent on FreeFEM (start-up and solves) is part of the run's, and nothing on YADE
+    assert set(saved["solver_wait_s"]) == {"FreeFEM"}
+    assert 0 < saved["solver_wait_s"]["FreeFEM"] < saved["wall_s"]
     assert saved["mass_balance_rel"] < 1e-7       # CG stops at backward error 1e-10 (|A||x| scale)
     assert saved["gs"] == pytest.approx(0.9, abs=1e-9)
 
