@@ -25,8 +25,9 @@ Discrete model (docs/deformation.md gives the equations in full):
   (F_i, T_i the total force [N] and moment about the nucleus [N m] on grain i without the components a
   support carries, l_i its longest centre line [m]) is <= equilibrium_tol and the non-affine kinetic
   energy <= half of ke_ratio_max of the elastic energy; no physical time passes in the hold.
-Commands: setup, advance, save/restore (in memory, within an increment), dump/load (a checkpoint file:
-Omega.save/load of the scene plus the server's torn set and clock), quit.
+Commands: setup, advance, save/restore (in memory, within an increment: the dynamic state written back
+into the same objects), dump/load (a checkpoint file: Omega.save/load of the scene plus the server's
+torn set and clock), quit.
 """
 import argparse
 import os
@@ -536,7 +537,8 @@ class Scene:
         self.h0, self.ks = h0.copy(), ks
 
     def save(self):
-        self.O.saveTmp("increment")
+        """Keep the state an increment starts from, in place (:func:`snapshot`), and our own numbers."""
+        self.kept = snapshot(self.O)
         self.saved = (self.torn.copy(), self.time, self.h0.copy(), self.ks.copy())
 
     def dump(self, path):
@@ -550,6 +552,7 @@ class Scene:
 
     def load(self, path, torn, clock, starts_t=None, starts_x=None, starts_R=None, h0=None):
         self.O.load(path)      # (the scene's initD and k_s already hold h0's gaps and stiffnesses)
+        self.kept = None       # a state kept before belongs to the objects the load replaced
         self.torn, self.time = torn.astype(bool).copy(), float(clock)
         if h0 is not None:
             self.h0 = np.asarray(h0, float).copy()
@@ -559,10 +562,65 @@ class Scene:
         self.refresh()
 
     def restore(self):
-        self.O.loadTmp("increment")
+        """Back to the state :meth:`save` kept, written into the same bodies and interactions (no new
+        objects: O.loadTmp rebuilt the scene and the rebuilt one stepped 2-3x slower at 1000 grains)."""
+        if getattr(self, "kept", None) is None:
+            raise RuntimeError("restore without a saved state (save after set-up or load)")
+        rollback(self.O, self.kept)
         self.torn, self.time = self.saved[0].copy(), self.saved[1]
         self.h0, self.ks = self.saved[2].copy(), self.saved[3].copy()
-        self.refresh()
+
+
+# What a DEM step changes or this server sets, per object: everything else of the scene stays as set up
+# (the interactions are explicit and never erased, the masses and shapes fixed). Geometry: the normal and
+# contact point of the last step (the next step rotates the shear force from that normal), the rest is
+# recomputed each step but kept too. The ClumpedMember spheres follow their clump, and are kept as well.
+STATE_KEYS = ("se3", "vel", "angVel", "angMom")
+GEOM_KEYS = ("normal", "contactPoint", "penetrationDepth", "shearInc", "twist", "bending", "twistCreep")
+PHYS_KEYS = {
+    "JCFpmPhys": ("normalForce", "shearForce", "initD", "crackJointAperture", "kn", "ks", "isBroken"),
+    "CohFrictPhys": ("normalForce", "shearForce", "unp", "unpMax", "kn", "ks", "moment_twist", "moment_bending",
+                     "cohesionBroken", "initCohesion"),
+}
+
+
+def _copy(v):
+    """A value detached from the scene (YADE hands out its vectors and quaternions by reference)."""
+    if isinstance(v, (float, int, bool)):
+        return v
+    if isinstance(v, tuple):
+        return tuple(_copy(x) for x in v)
+    return type(v)(v)
+
+
+def snapshot(O):
+    """The dynamic state of the scene ``O``: per body its STATE_KEYS, per interaction its GEOM_KEYS and
+    its phys type's PHYS_KEYS (every attribute of a phys type not listed), and NewtonIntegrator's velocity
+    gradient and velocity bound; with the objects they belong to."""
+    bodies = [(b.state, {k: _copy(getattr(b.state, k)) for k in STATE_KEYS}) for b in O.bodies]
+    intrs = []
+    for i in O.interactions:
+        g, p = i.geom, i.phys
+        keys = PHYS_KEYS.get(type(p).__name__)
+        pv = {k: _copy(getattr(p, k)) for k in keys} if keys else {k: _copy(v) for k, v in p.dict().items()}
+        intrs.append((g, {k: _copy(getattr(g, k)) for k in GEOM_KEYS}, p, pv))
+    newton = [e for e in O.engines if type(e).__name__ == "NewtonIntegrator"]
+    eng = [(e, {"prevVelGrad": _copy(e.prevVelGrad), "maxVelocitySq": e.maxVelocitySq}) for e in newton]
+    return bodies, intrs, eng, len(O.interactions)
+
+
+def rollback(O, kept):
+    """Write a :func:`snapshot` back into its objects (updateAttrs also sets what Python may only read)."""
+    bodies, intrs, eng, n = kept
+    if len(O.interactions) != n:
+        raise RuntimeError(f"the scene has {len(O.interactions)} interactions, the kept state {n}: cannot restore")
+    for st, v in bodies:
+        st.updateAttrs(v)
+    for g, gv, p, pv in intrs:
+        g.updateAttrs(gv)
+        p.updateAttrs(pv)
+    for e, v in eng:
+        e.updateAttrs(v)
 
 
 def rotation_vector(R):

@@ -209,3 +209,33 @@ def test_grain_stress_under_uniform_suction_is_minus_p_isotropic():
     mean = np.trace(S[interior], axis1=1, axis2=2) / 3
     assert mean == pytest.approx(np.full(interior.sum(), -p), rel=0.02)
     assert np.all(von_mises(S[interior]) < 0.02 * abs(p))
+
+
+@pytest.mark.parametrize("model", ["lumped", "bonded"])
+def test_a_restore_puts_back_the_very_state_so_a_repeated_advance_is_bit_identical(model):
+    # the restore writes the kept dynamic state back into the same bodies and interactions: an advance from
+    # it must repeat the first one exactly, after an attempt in between that tore channels (shear stiffness
+    # and force set to zero), carried another pressure and relaxed the contacts (Ludwik)
+    from ..loops import TINY
+    from adapters.mechanics import increment_time
+    from workflow.solidification import solidify
+    case = load_case("gs094", TINY + ["effects.flow=false", "effects.failure=false",
+                                      f"mechanics.grain_model={model}"])
+    ms = solidify(case)
+    C = len(ms.channels.half_width)
+    dt = increment_time(case.settings.mechanics)
+    torn = np.zeros(C, bool)
+    other = torn.copy()
+    other[:5] = True
+    with mechanics(case, ms) as mech:
+        mech.advance(np.full(C, -2e5), torn, dt)          # a loaded state to start from
+        mech.save()
+        first = mech.advance(np.full(C, -3e5), torn, dt)
+        mech.restore()
+        between = mech.advance(np.full(C, -1e6), other, dt)
+        mech.restore()
+        again = mech.advance(np.full(C, -3e5), torn, dt)
+    assert not np.array_equal(between.width, first.width)
+    for name in ("width", "normal_force", "shear_force", "grain_force", "positions"):
+        assert np.array_equal(getattr(again, name), getattr(first, name)), name
+    assert again.elastic == first.elastic and again.kinetic_end == first.kinetic_end
