@@ -37,7 +37,7 @@ def partitioned(case, ms, mech, solver=None, imposed_pressure=None) -> Increment
     s = case.settings
     flow = participant(case, ms, solver) if solver is not None else None
     return IncrementLoop(s.coupling, s.material, ms, mech, flow, rule(case, ms), s.mechanics.ke_ratio_max,
-                         imposed_pressure=imposed_pressure)
+                         imposed_pressure=imposed_pressure, unbalanced_grain_max=s.mechanics.unbalanced_grain_max)
 
 
 def monolithic(case, ms, mech) -> MonolithicLoop:

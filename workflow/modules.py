@@ -126,7 +126,8 @@ class Modules:
         self.assembled.append("partitioned loop")
         return IncrementLoop(s.coupling, s.material, self.ms, mech, flow, failure, s.mechanics.ke_ratio_max,
                              imposed_pressure=imposed_pressure, solid=solid,
-                             mechanism_ratio=s.failure.mechanism_ratio)
+                             mechanism_ratio=s.failure.mechanism_ratio,
+                             unbalanced_grain_max=s.mechanics.unbalanced_grain_max)
 
     def cooling(self):
         """The microstructure's solidification path in time (workflow/solidification/cooling.py) for a test

@@ -23,7 +23,9 @@ One increment dt:
             the update |x_{k+1} - x_k| is below rel_tol |x_{k+1}| or abs_tol (RMS), k > 0 in the round,
             every cluster's volume residual V_j |H_j - x_j| / K_l is below volume_tol of the swept volume
             (or its bracket is narrower than volume_tol x abs_tol: a jump of the response, pinned),
-            and the state is quasi-static (kinetic/elastic at the end below mechanics.ke_ratio_max);
+            and the state is quasi-static (kinetic/elastic at the end below mechanics.ke_ratio_max; once
+            channels have torn, no grain left with an unbalanced force above mechanics.unbalanced_grain_max
+            x the mean channel force, checked on the increment as accepted);
           a small update that is not verified steps on the bracket instead of repeating the point
           capillary limit: no iterate goes below x_lim,j (where cluster j's first channel open to the air
             reaches its threshold, with the last verified field's deviations) by more than a step; at or
@@ -220,15 +222,19 @@ class IncrementLoop:
     (None: the channels carry ``imposed_pressure``, or p_a), ``failure`` the failure rule (None: no
     tears), ``ke_ratio_max`` the largest kinetic/elastic energy ratio of an accepted increment,
     ``mechanism_ratio`` the largest regularisation force of a regularised static mechanics over its largest
-    force in an accepted increment (failure.mechanism_ratio; None: not checked), ``solid`` the
+    force in an accepted increment (failure.mechanism_ratio; None: not checked), ``unbalanced_grain_max``
+    the largest grain's unbalanced force ratio of a DEM mechanics' accepted state once channels have torn
+    (mechanics.unbalanced_grain_max; None: not checked), ``solid`` the
     solidification component (adapters/coupling/solidifying.py; None: the widths are solidified once,
     before the test)."""
 
     def __init__(self, coupling, material, ms, mech, flow=None, failure=None, ke_ratio_max: float = 1e-2,
-                 imposed_pressure=None, solid=None, mechanism_ratio: float | None = None):
+                 imposed_pressure=None, solid=None, mechanism_ratio: float | None = None,
+                 unbalanced_grain_max: float | None = None):
         self.ms, self.mech, self.flow, self.failure, self.cp = ms, mech, flow, failure, coupling
         self.solid = solid
         self.mechanism_ratio = mechanism_ratio
+        self.unbalanced_grain_max = unbalanced_grain_max
         self.p_a = material.p_a
         self.gamma = material.gamma_cos_theta
         initial_interface(self, ms, self.p_a if imposed_pressure is None else imposed_pressure)
@@ -396,6 +402,8 @@ class IncrementLoop:
                         bracket, motion, stalls = self.bracket(m), None, 0
                         k = 0
                         continue
+                # the increment as it will be accepted (no tears left to make): its grains in balance
+                self._check_balanced(n_new, torn | deferred)
                 p_nodal = self.cl.shift_nodal(p_nodal, lab_f, x - hx)
                 solid = None
                 if self.solid is not None:
@@ -473,6 +481,21 @@ class IncrementLoop:
             raise CouplingDiverged(f"the mechanics lost equilibrium (a mechanism: its regularisation carries {reg:.3g} "
                                    f"of its largest force > failure.mechanism_ratio = {self.mechanism_ratio:g})",
                                    n_new, "equilibrium")
+
+    def _check_balanced(self, n_new, torn):
+        """Once channels have torn (``torn``, the increment's torn set), an accepted DEM state must not have
+        a grain that a force nothing balances drives: the largest grain's unbalanced force ratio of the
+        mechanics' last advance (NaN for a static mechanics: not checked) at most ``unbalanced_grain_max``,
+        else the increment is not quasi-static (halved, then judged by the static reference). The kinetic
+        test misses such a grain: the settle restarts each block of steps from rest, so a grain kept
+        accelerating by an unbalanced force ends every block slow while it drifts (400-grain gs094 seed 3:
+        22.7 at strain 0.038, then a channel wider than the RVE)."""
+        limit = self.unbalanced_grain_max
+        r = float(getattr(self.mech, "last_unbalanced_grain", float("nan")))
+        if limit is not None and bool(np.any(torn)) and r > limit:
+            raise CouplingDiverged(f"not quasi-static: grain {getattr(self.mech, 'last_unbalanced_at', -1)} is left "
+                                   f"with an unbalanced force of {r:.3g} x the mean channel force > "
+                                   f"mechanics.unbalanced_grain_max = {limit:g}", n_new, "dynamic")
 
     # --- checkpoint (workflow/checkpoint.py) ---------------------------------------------------
     def checkpoint_state(self) -> dict:

@@ -106,6 +106,40 @@ def test_an_increment_that_is_not_quasi_static_is_shortened(tiny):
         run(strict, ms, DynamicMockMechanics(2 * ms.channels.half_width, dynamic_above=0.3), n=1)
 
 
+class DriftingMockMechanics(MockMechanics):
+    """A DEM mechanics whose end state leaves one grain driven by an unbalanced force of 20 x the mean
+    channel force in every increment longer than ``drift_above`` (0.4 x otherwise), while its kinetic
+    energy says quasi-static: the drift of a piece cut loose that the settle's kinetic test misses."""
+
+    def __init__(self, w0, drift_above, **kw):
+        super().__init__(w0, **kw)
+        self.drift_above = drift_above
+        self.last_unbalanced_at = 7
+
+    def advance(self, p_rel, torn, dt, relax=True):
+        self.last_unbalanced_grain = 20.0 if dt > self.drift_above else 0.4
+        return super().advance(p_rel, torn, dt, relax)
+
+
+def test_an_increment_that_leaves_a_grain_unbalanced_once_torn_is_shortened(tiny):
+    case, ms = tiny
+    w0 = 2 * ms.channels.half_width
+    with make_flow_solver("scipy", ms.network, case["geometry"]["box"], "direct") as flow:
+        loop = partitioned(case, ms, DriftingMockMechanics(w0, drift_above=0.3), flow)
+        assert loop.step(0.5).halvings == 0          # nothing torn yet: the grains form a structure
+        loop.torn[0] = True                          # once a channel has torn, the force balance is checked
+        res = loop.step(0.5)
+        assert res.halvings == 1 and res.dt == pytest.approx(0.25)
+    strict = load_case("gs094", ["geometry.n_grains=20", "geometry.box=[2.7e-4,2.7e-4,2.7e-4]",
+                                 "effects.failure=false", "coupling.max_halvings=0"])
+    with make_flow_solver("scipy", ms.network, case["geometry"]["box"], "direct") as flow:
+        loop = partitioned(strict, ms, DriftingMockMechanics(w0, drift_above=0.3), flow)
+        loop.torn[0] = True
+        with pytest.raises(CouplingDiverged, match="grain 7 is left with an unbalanced force of 20 x") as exc:
+            loop.step(0.5)
+    assert exc.value.reason == "dynamic"         # judged as a dynamic state: halved, then by the static check
+
+
 def test_accepted_increments_close_the_volume_balance_and_never_on_a_first_step(tiny):
     # the accepted iterate was evaluated (the mechanics carried exactly those pressures) with a volume
     # residual within coupling.volume_tol, and never on the first (relaxation) step of a round
