@@ -148,15 +148,27 @@ def test_closed_network_with_shrinkage_only_loses_pressure_at_the_volume_balance
 
 
 # sha256 (16 hex digits) of the assembled system (A data, indices, indptr, b, held, values) and of FreeFEM's
-# pressure and face flows, recorded on merge10 (5249fd4), before the shrinkage term existed
-DIGESTS_BEFORE = {"increment": ("a3b44a6f364f2e68", "1aa561ca3ee8902e"), "steady": ("be0ba0f3496d8c1f", "0f7884378ae1deae")}
+# pressure and face flows, each float array quantised to 1e-10 of its largest magnitude, computed with the
+# code of merge10 (5249fd4), before the shrinkage term existed. (The raw bytes were hashed until session 9:
+# a fresh venv on another machine rounds the geometry's last bits differently, and those digests, recorded
+# in an older environment, no longer matched merge10's own code; quantised, merge10 and this code agree
+# in today's environment, and last-bit rounding no longer decides.)
+DIGESTS_BEFORE = {"increment": ("89405919c25aeb56", "242806894054d521"), "steady": ("83f35628586fba4e", "ba54a9cb0f96922a")}
+
+
+def _quantised(a):
+    a = np.asarray(a)
+    if a.dtype.kind != "f":
+        return np.ascontiguousarray(a)
+    s = float(np.max(np.abs(a))) if a.size else 0.0
+    return np.round(a * (1e10 / s)).astype(np.int64) if s > 0 else np.zeros(a.shape, np.int64)
 
 
 def _digest(*arrays):
     import hashlib
     h = hashlib.sha256()
     for a in arrays:
-        h.update(np.ascontiguousarray(a).tobytes())
+        h.update(_quantised(a).tobytes())
     return h.hexdigest()[:16]
 
 
