@@ -33,6 +33,11 @@ def test_no_check_before_tearing_or_above_eighty_percent_of_sigma_max():
     assert not fc.unstable_growth(exc, False, 1.0e6, static=lambda: called.append(1) or 1.0)
     assert not fc.unstable_growth(exc, True, 1.9e6, static=lambda: called.append(1) or 1.0)
     assert called == [] and fc.static_ratio is None
+    # the fraction is failure.unstable_stress_fraction: at 0.99 the same failure past the peak is judged
+    fc = FractureCriterion("tensile", 0.5, monolithic=False, unstable_stress_fraction=0.99)
+    fc.observe(0.01, 2e6)
+    assert fc.unstable_growth(exc, True, 1.9e6, static=lambda: called.append(1) or 1.0)
+    assert called == [1]
 
 
 def test_the_intact_grains_hold_statically():

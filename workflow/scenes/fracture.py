@@ -5,7 +5,8 @@ With sigma_max the largest stress so far [Pa] and eps_at_max its strain:
   sigma_max ends the test, ``end = "fractured (stress below fracture_stress_fraction of sigma_max)"``;
 - unstable crack growth: an increment that fails after all its halvings because the grains lost static
   equilibrium or did not come to rest (or, in the monolithic scheme, because Newton failed) once tearing
-  has begun and the last recorded stress is below 0.8 sigma_max, and the static reference mechanics
+  has begun and the last recorded stress is below failure.unstable_stress_fraction (0.8) x sigma_max, and
+  the static reference mechanics
   given the same torn set and pressures has no equilibrium either (its mechanism regularisation carries
   more than failure.mechanism_ratio of its largest contact force, or Newton finds none; the monolithic
   scheme is that check itself): the quasi-static solution no longer exists,
@@ -19,9 +20,11 @@ import numpy as np
 
 
 class FractureCriterion:
-    def __init__(self, kind: str, fracture_stress_fraction: float, monolithic: bool, mechanism_ratio: float = 1e-2):
+    def __init__(self, kind: str, fracture_stress_fraction: float, monolithic: bool, mechanism_ratio: float = 1e-2,
+                 unstable_stress_fraction: float = 0.8):
         self.applies = kind == "tensile"
         self.fraction = fracture_stress_fraction
+        self.unstable_fraction = unstable_stress_fraction
         self.monolithic = monolithic
         self.mechanism_ratio = mechanism_ratio
         self.static_ratio = None    # the static check's mechanism ratio, where it was made
@@ -46,7 +49,7 @@ class FractureCriterion:
         """Whether the failed increment ``exc`` (CouplingDiverged) is unstable crack growth; ``static()``
         gives the static reference mechanics' mechanism ratio for the partitioned scheme."""
         lost = ((exc.reason in ("equilibrium", "dynamic") or self.monolithic) and torn_any
-                and last_stress is not None and last_stress < 0.8 * self.sigma_max)
+                and last_stress is not None and last_stress < self.unstable_fraction * self.sigma_max)
         if lost and not self.monolithic and static is not None and self.applies and self.sigma_max > 0:
             self.static_ratio = static()
             lost = self.static_ratio > self.mechanism_ratio

@@ -45,7 +45,7 @@ def run(ctx) -> dict:
     dt0 = increment_time(case.settings.mechanics)
     strain = 0.0
     fracture = FractureCriterion(kind, case["failure"]["fracture_stress_fraction"], monolithic,
-                                 case["failure"]["mechanism_ratio"])
+                                 case["failure"]["mechanism_ratio"], case["failure"]["unstable_stress_fraction"])
     from tqdm import tqdm
     bar = tqdm(total=mech_cfg["max_strain"], unit="strain", bar_format="{l_bar}{bar}| {n:.4f}/{total:.4f} {postfix}",
                disable=None)
