@@ -69,6 +69,10 @@ def waits() -> dict:
     return dict(_WAITS)
 
 
+def _waited(name: str, seconds: float) -> None:
+    _WAITS[name] = _WAITS.get(name, 0.0) + seconds
+
+
 def configure_watchdog(settings: dict) -> None:
     """Set the watchdog keys (the case's ``[watchdog]`` table: timeout_s, cost_factor, min_s, startup_s)."""
     _WATCH.clear()
@@ -157,7 +161,7 @@ class SolverProcess:
                 self.wfd = fd
             else:
                 self.rfd = fd
-        _WAITS[self.name] = _WAITS.get(self.name, 0.0) + time.monotonic() - t0
+        _waited(self.name, time.monotonic() - t0)
 
     def deadline_for(self, call: str) -> tuple[float, str]:
         """Deadline of ``call`` [s] and how it was set."""
@@ -181,7 +185,7 @@ class SolverProcess:
             yield
         finally:
             self._deadline = None
-            _WAITS[self.name] = _WAITS.get(self.name, 0.0) + time.monotonic() - t0
+            _waited(self.name, time.monotonic() - t0)
         self.costs[name] = max(self.costs.get(name, 0.0), time.monotonic() - t0)
 
     def _missed(self):

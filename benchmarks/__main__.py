@@ -8,7 +8,8 @@ coupling:  wall time and iterations of the gs094 scene to a strain of 0.005 with
 scaling:   the coupled tensile test (gs094, YADE + FreeFEM) at N = 100, 400, 1000 grains to a strain of 0.005:
            wall per increment, coupling iterations, DEM steps per advance, the shares of the wall time spent
            waiting on YADE, on FreeFEM and in the coordinator, and the cost exponent in N.
-fracture:  the same test at 1000 grains to bulk fracture (not in the default list: 15-30 min).
+fracture:  the same test at 1000 grains to bulk fracture (not in the default list: about an hour, extrapolated
+           from the scaling rows; not yet run at 1000 grains).
 accuracy:  what accuracy costs: the same run with finer DEM steps, tighter coupling tolerances, finer flow meshes.
 mesh:      the flow mesh (benchmarks/mesh.py): nodes, build and solve time per refinement, convergence of
            the permeability and of one coupled increment, Richardson estimates and the fan mesh's error.
