@@ -96,9 +96,13 @@ def history(folder: Path) -> dict:
         return {k: f[k][:] for k in f}
 
 
+# what two runs of the same case may differ in: the time an increment took
+COSTS = ("wall_s",)
+
+
 def same_history(a: dict, b: dict) -> list[str]:
-    """Names of the datasets that differ (bit for bit, NaN equal to NaN)."""
-    diff = [k for k in sorted(set(a) | set(b)) if k not in a or k not in b
+    """Names of the datasets that differ (bit for bit, NaN equal to NaN), costs (COSTS) aside."""
+    diff = [k for k in sorted((set(a) | set(b)) - set(COSTS)) if k not in a or k not in b
             or a[k].shape != b[k].shape or not np.array_equal(a[k], b[k], equal_nan=True)]
     return diff
 

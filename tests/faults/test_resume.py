@@ -11,7 +11,7 @@ from .helpers import (final, history, owned_temp_dirs, partial, run, same_histor
                       wait_increments, children)
 
 pytestmark = [pytest.mark.yade, pytest.mark.freefem]
-TIMING = {"wall_s", "sm_wall_s", "solver_wait_s", "pid", "started", "finished", "final_dir", "resumed_from_increment", "solvers_started"}
+TIMING = {"wall_s", "sm_wall_s", "solver_wait_s", "increments_wall_before_first_tear_s", "increments_wall_from_first_tear_s", "pid", "started", "finished", "final_dir", "resumed_from_increment", "solvers_started"}
 
 
 @pytest.fixture(scope="module")

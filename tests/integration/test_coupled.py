@@ -33,6 +33,18 @@ def test_runs_to_the_end_with_every_increment_converged(tiny):
     assert s["end"].startswith("fractured") or s["end"] == "max_strain"
 
 
+def test_each_increment_records_its_wall_time_and_the_summary_splits_it_at_the_first_tear(tiny):
+    case, s, hist, out = tiny
+    wall = hist["wall_s"]
+    assert len(wall) == s["increments"] and np.all(wall > 0)
+    torn = hist["n_torn"] > 0
+    assert torn.any() and (~torn).any()
+    assert s["increments_wall_before_first_tear_s"] == pytest.approx(wall[~torn].sum(), rel=1e-12)
+    assert s["increments_wall_from_first_tear_s"] == pytest.approx(wall[torn].sum(), rel=1e-12)
+    # the increments are the run's wall time but for the set-up and the output
+    assert wall.sum() < s["wall_s"]
+
+
 def test_the_liquid_is_conserved_across_every_increment_and_tear(tiny):
     # the film rule and the paper's torn-channel rule (failure.torn_liquid = "delivered"): the network's
     # liquid changes only by compression and by what the crack takes, per increment to the flow solve's

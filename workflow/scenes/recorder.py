@@ -7,6 +7,7 @@ advance and its unbalanced force ratios, the mean over the free grains and the l
 for a solver without DEM), the liquid balance liquid_start,
 _volume, _compression, _faces, _delivered, _crack, _lost [m3] (FlowParticipant.liquid_balance; NaN without
 flow)), each grain's von Mises stress [Pa],
+the increment's wall time wall_s [s] (all its attempts; a cost, not part of the answer: two runs differ in it),
 the torn flags and the increment at which each channel tore; the ParaView time series
 (workflow/timeseries.py). At the end: Figs. 5-7 and the scene's summary figures.
 """
@@ -39,6 +40,17 @@ def liquid_summary(rows) -> dict:
             "liquid_start_m3": float(L["start"][0]), "liquid_end_m3": float(L["volume"][-1]),
             "torn_liquid_delivered_m3": float(L["delivered"].sum()), "liquid_to_crack_m3": float(L["crack"].sum()),
             "torn_liquid_lost_m3": float(L["lost"].sum())}
+
+
+def wall_split(rows) -> dict:
+    """Where a run's increment time went: the wall time [s] of the increments before the first tear and of
+    those from it on (each increment's every attempt, halvings included; set-up and output not counted)."""
+    wall = np.array([r.get("wall_s", np.nan) for r in rows], float)
+    if not len(rows) or not np.all(np.isfinite(wall)):
+        return {}
+    torn = np.array([r["n_torn"] for r in rows]) > 0
+    return {"increments_wall_before_first_tear_s": float(wall[~torn].sum()),
+            "increments_wall_from_first_tear_s": float(wall[torn].sum())}
 
 
 SOLID = ("temperature_K", "gs", "shrinkage", "deformation", "solidified", "shear_stiffness_growth",
@@ -87,9 +99,9 @@ class TensileRecorder:
     def rows(self) -> list:
         return self.hist.rows
 
-    def record(self, res, strain: float, sigma: float, p_c_max: float) -> float:
-        """Keep the accepted increment ``res`` at ``strain`` with stress ``sigma``; returns its kinetic to
-        elastic energy ratio."""
+    def record(self, res, strain: float, sigma: float, p_c_max: float, wall: float = float("nan")) -> float:
+        """Keep the accepted increment ``res`` at ``strain`` with stress ``sigma``, solved in ``wall`` seconds
+        (every attempt of it, halvings included); returns its kinetic to elastic energy ratio."""
         st, mech, scene = res.state, self.mech, self.mech.scene
         if mech.last_regularisation is not None:
             self.reg.append(mech.last_regularisation)
@@ -101,7 +113,7 @@ class TensileRecorder:
                       residuals=res.residuals, max_overlap=float(st.overlap.max()) if len(st.overlap) else 0.0,
                       volume_residual=res.volume_residual, verified=float(res.verified), pinned=float(res.pinned),
                       limit_tears=res.limit_tears, unbalanced=mech.last_unbalanced,
-                      unbalanced_grain=mech.last_unbalanced_grain, dem_steps=mech.last_dem_steps,
+                      unbalanced_grain=mech.last_unbalanced_grain, dem_steps=mech.last_dem_steps, wall_s=wall,
                       **liquid_columns(res.liquid), **solid_columns(res.solid))
         self.tear_increment[res.torn & (self.tear_increment < 0)] = len(self.hist.rows) - 1
         self.vm_hist.append(mech.grain_von_mises(st, res.p_mech))
@@ -174,6 +186,7 @@ class TensileRecorder:
             "volume_residual_max": float(max((r["volume_residual"] for r in rows), default=0.0)),
             "pinned_increments": int(sum(1 for r in rows if r["pinned"])),
             "limit_tears": int(sum(r["limit_tears"] for r in rows)),
+            **wall_split(rows),
             **liquid_summary(rows),
             **solid_summary(rows, self.init_strain),
         }

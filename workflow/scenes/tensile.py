@@ -18,6 +18,8 @@ the history, the fields, the figures and the summary.
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from adapters.coupling import CouplingDiverged
@@ -73,6 +75,7 @@ def run(ctx) -> dict:
         while strain < mech_cfg["max_strain"] - 1e-12:
             raise_if_interrupted()             # a SIGTERM whose exception was swallowed still ends the run
             dt = min(dt0, (mech_cfg["max_strain"] - strain) / rate)
+            t_step = time.perf_counter()
             try:
                 res = loop.step(dt)
             except CouplingDiverged as exc:
@@ -94,7 +97,7 @@ def run(ctx) -> dict:
             strain = st.time * rate
             sigma = st.stress(scene, face)
             pcm = failure.cavitation_pressure_max(0.5 * loop.width, loop.torn) if failure else float("nan")
-            ratio = record.record(res, strain, sigma, pcm)
+            ratio = record.record(res, strain, sigma, pcm, time.perf_counter() - t_step)
             fracture.observe(strain, sigma)
             record.flush()
             ctx.progress(increments=len(record.rows), final_strain=strain)
