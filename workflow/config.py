@@ -269,6 +269,10 @@ def _check_consistency(case: Case) -> None:
             raise CaseError(f"mechanics.settle_steps = {mech['settle_steps']!r}: equilibrium stepping steps on after the "
                             f"ramp for at most settle_steps, allowed >= mechanics.equilibrium_check_steps = "
                             f"{mech['equilibrium_check_steps']!r}")
+    if cp["reuse_across_tears"] and (cp["acceleration"] != "iqn-ils" or cp["scheme"] != "partitioned"):
+        raise CaseError(f"coupling.reuse_across_tears = true: carries the partitioned loop's IQN-ILS secant columns, "
+                        f"allowed with coupling.scheme = 'partitioned' and coupling.acceleration = 'iqn-ils' only "
+                        f"(got {cp['scheme']!r}, {cp['acceleration']!r})")
     size = case["flow"]["mesh_size"]
     if 0.0 < size < 0.05:
         raise CaseError(f"flow.mesh_size = {size!r}: allowed 0 (the centroid fan) or a number >= 0.05 and <= 4")

@@ -9,8 +9,11 @@ Residual r_k = H(x_k) - x_k. Schemes (as preCICE names them):
              first step constant. Columns from previous increments with as many clusters are reused
              (``reuse`` increments), the oldest dropped first; columns that make V ill-conditioned are
              filtered (Gram-Schmidt in order, newest first: a column whose part orthogonal to the kept
-             ones is below eps of its norm is dropped). ``forget()`` (called by the loop when tears
-             change the clusters) drops every column.
+             ones is below eps of its norm is dropped). When tears change the clusters the loop calls
+             ``forget()``, which drops every column, or, with coupling.reuse_across_tears,
+             ``remap(P)``, which carries every column onto the new clusters: V <- P V, W <- P W, where
+             P (m_new x m_old) gives each new cluster the area-weighted mean of the old clusters its
+             channels belonged to (Clusters.transfer); the next iterate then starts a new column.
 Convergence (preCICE-style): relative |r| / |H(x)| < rel_tol, or absolute RMS(r) < abs_tol.
 """
 from __future__ import annotations
@@ -28,6 +31,11 @@ class Accelerator:
     def forget(self) -> None:
         """Drop what was learnt about the operator (it changed: tears, new clusters)."""
         self.start_increment()
+
+    def remap(self, P: np.ndarray) -> None:
+        """The clusters changed; ``P`` (m_new x m_old) maps a vector on the old clusters onto the new ones.
+        What cannot be carried over is forgotten (here: everything)."""
+        self.forget()
 
     def next(self, x: np.ndarray, hx: np.ndarray) -> np.ndarray:
         raise NotImplementedError  # pragma: no cover
@@ -128,6 +136,15 @@ class IQNILS(Accelerator):
         self.old_V = []
         self.V, self.W = [], []
         self.start_increment()
+
+    def remap(self, P):
+        """Every column, of this increment and of the reused ones, carried onto the new clusters (V <- P V,
+        W <- P W); the next iterate's residual is not differenced against the last one, which belongs to
+        the old operator."""
+        self.V = [P @ v for v in self.V]
+        self.W = [P @ w for w in self.W]
+        self.old_V = [(P @ V, P @ W) for V, W in self.old_V if V.shape[0] == P.shape[1]]
+        self.r_ref = self.hx_ref = None
 
     def _filter(self, V):
         keep = []

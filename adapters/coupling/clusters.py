@@ -41,6 +41,16 @@ class Clusters:
         den = np.bincount(lab[sel], weights=self.area[sel], minlength=m)
         return num / den
 
+    def transfer(self, lab_old, m_old, lab_new, m_new):
+        """(m_new, m_old) matrix P mapping a vector on the clusters ``lab_old`` onto the clusters ``lab_new``:
+        P[j, i] = area of the channels of new cluster j that were in old cluster i over the area of those of
+        its channels that were in any old cluster (a row of zeros for a cluster with none)."""
+        sel = (lab_old >= 0) & (lab_new >= 0)
+        P = np.zeros((m_new, m_old))
+        np.add.at(P, (lab_new[sel], lab_old[sel]), self.area[sel])
+        s = P.sum(axis=1, keepdims=True)
+        return np.divide(P, s, out=np.zeros_like(P), where=s > 0)
+
     def extend_labels(self, lab, width, torn):
         """``lab`` (clusters at the start of the round) extended to the channels wet at ``width`` that are
         connected to a labelled channel: each cluster of the wet set at ``width`` takes the label its

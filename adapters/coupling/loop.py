@@ -32,7 +32,8 @@ One increment dt:
             past it with f_j > 0 unbalanced there is no equilibrium with that channel intact: one
             generation tears there (limit tears) and a new round starts
           verified -> failure rule on the verified field (one generation of tears by default): new tears
-              change the operator: the accelerator forgets, a new round starts with them; none -> accept
+              change the operator: the accelerator forgets (coupling.reuse_across_tears: carries its columns
+              onto the new clusters), a new round starts with them; none -> accept
               (failure.cascade = "next_increment": accept, the generation torn from the next increment on);
               the accepted increment's liquid balance (FlowParticipant.liquid_balance) goes with it
 With solidification during the test (effects.solidification, adapters/coupling/solidifying.py) each attempt
@@ -240,6 +241,7 @@ class IncrementLoop:
         initial_interface(self, ms, self.p_a if imposed_pressure is None else imposed_pressure)
         self.p_nodal = None
         self.acc = make_accelerator(coupling.acceleration, coupling.relaxation)
+        self.acc_clusters = None     # (labels, count) of the clusters the accelerator's columns are on
         if flow is not None:
             self.cl = liquid_clusters(ms, flow, failure, self.p_a)
             self.h_closed = flow.h_closed
@@ -278,6 +280,8 @@ class IncrementLoop:
         wet_start = self.flow.wet(w_start, torn_from)
         lab, m = self.cl.clusters(w_start, torn)
         x = self.cl.cluster_mean(self.p_channel, lab, m)
+        if self.cp.reuse_across_tears:
+            self._clusters_changed(lab, m)
         self.acc.start_increment()
         residuals, vol_residuals = [], []
         n_new = 0
@@ -358,7 +362,7 @@ class IncrementLoop:
                         uniform = self.cl.expand(x, lab)
                         lab, m = self.cl.clusters(st.width, torn)
                         x = self.cl.cluster_mean(uniform, lab, m)
-                        self.acc.forget()
+                        self._clusters_changed(lab, m)
                         bracket, motion, stalls = self.bracket(m), None, 0
                         residuals.append(rel)
                         vol_residuals.append(float(rho.max(initial=0.0)))
@@ -397,8 +401,8 @@ class IncrementLoop:
                         x = self.cl.cluster_mean(pc, lab_new, m)
                         lab = lab_new
                         # the operator changed (other channels, other clusters): what the accelerator
-                        # learnt about the old one would mislead it
-                        self.acc.forget()
+                        # learnt about the old one is forgotten, or carried onto the new clusters
+                        self._clusters_changed(lab, m)
                         bracket, motion, stalls = self.bracket(m), None, 0
                         k = 0
                         continue
@@ -430,6 +434,18 @@ class IncrementLoop:
         return IncrementResult(dt, st, pc.copy(), p_nodal.copy(), torn.copy(), n_new, total, residuals, p_mech=p_mech,
                                volume_residual=vol_residuals[-1], pinned=pinned_any, limit_tears=n_limit,
                                liquid=liquid, solid=solid)
+
+    def _clusters_changed(self, lab, m: int) -> None:
+        """Tears changed the clusters to ``lab`` (``m`` of them): the accelerator forgets what it learnt, or
+        with coupling.reuse_across_tears carries it onto the new clusters (Accelerator.remap); also called at
+        the start of an increment, when the clusters may differ from the last round's."""
+        if not self.cp.reuse_across_tears:
+            self.acc.forget()
+            return
+        old = self.acc_clusters
+        self.acc_clusters = (lab.copy(), int(m))
+        if old is not None and not (old[1] == m and np.array_equal(old[0], lab)):
+            self.acc.remap(self.cl.transfer(old[0], old[1], lab, m))
 
     def bracket(self, m: int) -> Bracket:
         """A fresh per-cluster bracket within the admissible pressures p_a -+ gamma cos(Theta) / h_closed."""
@@ -502,11 +518,14 @@ class IncrementLoop:
         """The loop's state between increments (plain arrays and numbers), its accelerator's and the
         solidification clock included."""
         solid = {} if self.solid is None else {"solid_time": self.solid.time}
-        return {**interface_state(self), "acc": self.acc.checkpoint_state(), **solid}
+        acc_cl = {} if self.acc_clusters is None else {"acc_labels": self.acc_clusters[0].copy(),
+                                                        "acc_m": np.array(self.acc_clusters[1])}
+        return {**interface_state(self), "acc": self.acc.checkpoint_state(), **solid, **acc_cl}
 
     def restore_state(self, d: dict) -> None:
         restore_interface(self, d)
         self.acc.restore_state(d["acc"])
+        self.acc_clusters = (np.array(d["acc_labels"], dtype=np.int64), int(d["acc_m"])) if "acc_labels" in d else None
         if self.solid is not None:
             self.solid.time = float(d["solid_time"])
 

@@ -121,3 +121,16 @@ def test_equilibrium_stepping_keys_are_validated(overrides, words):
         build_case({}, overrides)
     for w in words:
         assert w in str(err.value)
+
+
+@pytest.mark.parametrize("overrides, got", [
+    (["coupling.reuse_across_tears=true", "coupling.acceleration=aitken"], "('partitioned', 'aitken')"),
+    (["coupling.reuse_across_tears=true", "coupling.scheme=monolithic"], "('monolithic', 'iqn-ils')"),
+])
+def test_reuse_across_tears_is_refused_where_there_are_no_secant_columns(overrides, got):
+    with pytest.raises(CaseError) as err:
+        build_case({}, overrides)
+    msg = str(err.value)
+    assert "coupling.reuse_across_tears = true" in msg and "allowed with coupling.scheme = 'partitioned'" in msg
+    assert got.replace("(", "(got ") in msg
+    assert build_case({}, ["coupling.reuse_across_tears=true"])["coupling"]["reuse_across_tears"] is True

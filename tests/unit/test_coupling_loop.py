@@ -202,6 +202,85 @@ def test_a_tear_makes_the_accelerator_forget_the_old_operator(tiny):
     assert n_rounds_with_tears > 0 and len(calls) >= n_rounds_with_tears
 
 
+def test_transfer_maps_old_cluster_values_onto_the_new_clusters():
+    # channels 0-3 in old cluster 0, 4-5 in old cluster 1, channel 6 in none; a tear (channel 2) splits old
+    # cluster 0 into new clusters 0 (channels 0, 1) and 1 (channel 3); old cluster 1 and channel 6, which
+    # opened, make new cluster 2: each new cluster gets the area-weighted mean of the old values of its
+    # channels (channel 6 has none and does not count)
+    from adapters.coupling.clusters import Clusters
+    area = np.array([1.0, 1.0, 1.0, 2.0, 1.0, 3.0, 5.0])
+    cl = Clusters(None, area, None, None, 0.0)
+    old = np.array([0, 0, 0, 0, 1, 1, -1])
+    new = np.array([0, 0, -1, 1, 2, 2, 2])
+    P = cl.transfer(old, 2, new, 3)
+    x_old = np.array([-2.0e5, -1.0e5])
+    np.testing.assert_allclose(P @ x_old, [-2.0e5, -2.0e5, -1.0e5])
+    # a new cluster none of whose channels was in an old one gets a row of zeros
+    P = cl.transfer(old, 2, np.array([0, 0, -1, -1, -1, -1, 1]), 2)
+    np.testing.assert_allclose(P @ x_old, [-2.0e5, 0.0])
+    # mixed: the area-weighted mean
+    P = cl.transfer(old, 2, np.array([0, 0, 0, 0, 0, 0, -1]), 1)
+    assert (P @ x_old)[0] == pytest.approx((5 * -2.0e5 + 4 * -1.0e5) / 9)      # areas 1+1+1+2 and 1+3
+
+
+def test_with_reuse_across_tears_a_tear_carries_the_columns_and_a_checkpoint_keeps_their_clusters(tiny):
+    case, ms = tiny
+    c = load_case("gs094", ["geometry.n_grains=20", "geometry.box=[2.7e-4,2.7e-4,2.7e-4]", "effects.failure=true",
+                            "coupling.reuse_across_tears=true"])
+    mech = MockMechanics(2 * ms.channels.half_width, u=1e-6)     # tears, as in the test above
+    with make_flow_solver("scipy", ms.network, c["geometry"]["box"], "direct") as flow:
+        loop = partitioned(c, ms, mech, flow)
+        calls = {"forget": 0, "remap": 0}
+        forget, remap = loop.acc.forget, loop.acc.remap
+        loop.acc.forget = lambda: (calls.__setitem__("forget", calls["forget"] + 1), forget())
+        loop.acc.remap = lambda P: (calls.__setitem__("remap", calls["remap"] + 1), remap(P))
+        res = [loop.step(0.5) for _ in range(6)]
+        assert sum(1 for r in res if r.new_tears) > 0
+        # every tear relabels the channels (the torn one leaves its cluster): carried over, never forgotten
+        assert calls["forget"] == 0 and calls["remap"] >= sum(1 for r in res if r.new_tears)
+        # the accelerator's columns are on the clusters of the last accepted round
+        lab, m = loop.cl.clusters(loop.width, loop.torn)
+        assert loop.acc_clusters[1] == m and np.array_equal(loop.acc_clusters[0], lab)
+        d = loop.checkpoint_state()
+        fresh = partitioned(c, ms, MockMechanics(2 * ms.channels.half_width, u=1e-6), flow)
+        fresh.restore_state(d)
+        assert fresh.acc_clusters[1] == m and np.array_equal(fresh.acc_clusters[0], lab)
+
+
+def _fixed_point_iterations(acc, H, x, tol=1e-10, kmax=60):
+    acc.start_increment()
+    for k in range(1, kmax + 1):
+        hx = H(x)
+        if np.linalg.norm(hx - x) < tol * max(np.linalg.norm(hx), 1.0):
+            return k, x
+        x = acc.next(x, hx)
+    return kmax, x
+
+
+def test_remapped_columns_solve_the_split_operator_in_fewer_iterations_than_forgetting():
+    # a stiff linear interface problem H(x) = x - G (x - x*) on 3 clusters, learnt to convergence; then
+    # cluster 2 splits into two that respond as it did (the operator barely changed): carried onto the
+    # new clusters, the columns solve the 4-cluster problem in fewer iterations than from scratch
+    from adapters.coupling.acceleration import IQNILS
+    G = np.array([[2.0, 0.3, 0.0], [0.3, 1.5, 0.2], [0.0, 0.2, 1.2]]) * 5e2
+    xs = np.array([-1e5, -2e5, -3e5])
+    H3 = lambda x: x - np.linalg.solve(np.eye(3) * 1e3, G @ (x - xs))          # noqa: E731
+    P = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0], [0, 0, 1.0]])            # 2 -> 2 and 3
+    Q = P @ np.linalg.pinv(P)
+    G4 = P @ G @ np.linalg.pinv(P) + 8e2 * (np.eye(4) - Q)       # the same response, and the split's own mode
+    xs4 = P @ xs
+    H4 = lambda x: x - G4 @ (x - xs4) / 1e3                                        # noqa: E731
+    counts = {}
+    for how in ("forget", "remap"):
+        acc = IQNILS(1e-3)
+        k, x = _fixed_point_iterations(acc, H3, np.zeros(3))
+        assert np.allclose(x, xs, rtol=1e-8)
+        acc.forget() if how == "forget" else acc.remap(P)
+        counts[how], x4 = _fixed_point_iterations(acc, H4, P @ x + np.array([3e3, -1e3, 2e3, -4e3]))
+        np.testing.assert_allclose(x4, xs4, rtol=1e-8)
+    assert counts["remap"] < counts["forget"], counts
+
+
 def test_a_jump_in_the_response_is_pinned_by_the_bracket_not_repeated():
     # f = x - H(x) jumping across zero at x = -1000 Pa (no root): once the bracket around the jump is
     # narrower than volume_tol x abs_tol (1 Pa) the pressure is pinned; a small update with an unbalanced volume never makes
