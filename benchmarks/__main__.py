@@ -10,6 +10,10 @@ scaling:   the coupled tensile test (gs094, YADE + FreeFEM) at N = 100, 400, 100
            waiting on YADE, on FreeFEM and in the coordinator, and the cost exponent in N.
 fracture:  the same test at 1000 grains to bulk fracture (not in the default list: about an hour, extrapolated
            from the scaling rows; not yet run at 1000 grains).
+smoothness: how smooth the coupled map H(x) = flow(mechanics(x)) is where the coupling looks for its root
+           (gs094, 100 grains, after 10 increments, one liquid cluster): H at the root found by secant steps
+           and at x* (1 +- d) for d = 1e-6 ... 1e-2; the slope dH/dx over each d, the width change, and how
+           many grains moved by more than 1e-11 m. A smooth map has one slope at every d.
 accuracy:  what accuracy costs: the same run with finer DEM steps, tighter coupling tolerances, finer flow meshes.
 mesh:      the flow mesh (benchmarks/mesh.py): nodes, build and solve time per refinement, convergence of
            the permeability and of one coupled increment, Richardson estimates and the fan mesh's error.
@@ -147,7 +151,9 @@ def _cost_row(n, s):
             "wall_per_increment_s": wall / inc, "iterations_mean": s["coupling_iterations_mean"],
             "dem_steps_per_advance": s.get("dem_steps_per_advance_mean", float("nan")),
             "wall_per_iteration_s": wall / (inc * s["coupling_iterations_mean"]),
-            "share_yade": yade / wall, "share_freefem": ff / wall, "share_coordinator": 1 - (yade + ff) / wall}
+            "share_yade": yade / wall, "share_freefem": ff / wall, "share_coordinator": 1 - (yade + ff) / wall,
+            # the increments' time before the first tear and from it on (the tearing phase)
+            **{k: s[k] for k in ("increments_wall_before_first_tear_s", "increments_wall_from_first_tear_s") if k in s}}
 
 
 def bench_scaling(sizes=(100, 400, 1000), strain=0.005):
@@ -180,6 +186,58 @@ def bench_fracture(n=1000):
                                       "final_strain", "halvings", "kinetic_to_elastic_max", "error") if k in s})
     print(json.dumps(row), flush=True)
     return [row]
+
+
+def bench_smoothness(increments=10, rel=(1e-6, 1e-5, 1e-4, 1e-3, 1e-2)):
+    """The coupled map's noise floor (module docstring, "smoothness"): one row per relative offset d."""
+    from adapters.coupling.loop import torn_inflow
+    from adapters.mechanics import increment_time
+    from workflow.config import load_case
+    from workflow.modules import Modules
+    from workflow.solidification import solidify
+    case = load_case("gs094", ["output.png=false", "output.fields_at_strains=[]"])
+    ms = solidify(case)
+    mods = Modules(case, ms)
+    rows = []
+    try:
+        loop, mech, dt = mods.loop(), mods.mechanics(), increment_time(case.settings.mechanics)
+        for _ in range(increments):
+            loop.step(dt)
+        w0, torn = loop.width.copy(), loop.torn.copy()
+        lab, m = loop.cl.clusters(w0, torn)
+        wet0 = loop.flow.wet(w0, torn)
+        mech.save()
+
+        def H(x):
+            mech.restore()
+            st = mech.advance(loop.mech_input(loop.cl.expand(x, lab), torn), torn, dt)
+            inflow, *_ = torn_inflow(loop.failure, torn, torn, wet0, w0, dt)
+            pc, _ = loop.flow.solve(st.width, (st.width - w0) / dt, torn, dt, loop.p_nodal, inflow)
+            return loop.cl.cluster_mean(pc, lab, m), st
+
+        # the root by secant steps from the last increment's pressure
+        x_a = loop.cl.cluster_mean(loop.p_channel, lab, m) * 1.05
+        x_b = x_a * 1.05
+        h_a, h_b = H(x_a)[0], H(x_b)[0]
+        for _ in range(8):
+            x_c = x_b - (h_b - x_b) * (x_b - x_a) / ((h_b - x_b) - (h_a - x_a))
+            x_a, h_a, x_b = x_b, h_b, x_c
+            h_b = H(x_b)[0]
+        h0, st0 = H(x_b)
+        for d in rel:
+            for sign in (1.0, -1.0):
+                x = x_b * (1 + sign * d)
+                h, st = H(x)
+                dw = st.width - st0.width
+                moved = np.abs(st.positions - st0.positions).max(axis=1)
+                rows.append({"rel_offset": sign * d, "x_root_Pa": float(x_b[0]), "dx_Pa": float(x[0] - x_b[0]),
+                             "dH_Pa": float(h[0] - h0[0]), "slope_dH_dx": float((h[0] - h0[0]) / (x[0] - x_b[0])),
+                             "max_dw_m": float(np.abs(dw).max()), "grains_moved": int(np.sum(moved > 1e-11)),
+                             "clusters": int(m)})
+                print(json.dumps(rows[-1]), flush=True)
+    finally:
+        mods.close()
+    return rows
 
 
 ACCURACY_KNOBS = (("mechanics.steps_per_increment", (250, 500, 1000, 2000, 4000)),
@@ -247,6 +305,7 @@ def main(argv):
     for name in which:
         rows = {"flow": bench_flow, "mechanics": bench_mechanics, "coupling": bench_coupling,
                 "scaling": bench_scaling, "fracture": bench_fracture, "accuracy": bench_accuracy,
+                "smoothness": bench_smoothness,
                 "mesh": bench_mesh}[name]()
         (OUT / f"{name}.json").write_text(json.dumps(rows, indent=2))
         if isinstance(rows, dict):     # a benchmark with several tables
