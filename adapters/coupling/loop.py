@@ -63,8 +63,11 @@ class CouplingDiverged(RuntimeError):
         super().__init__(message)
         self.tears = tears
         # "iterations" | "equilibrium" (the grains lost static equilibrium) | "dynamic" (not quasi-static)
-        # | "pressure" (non-finite) | "flow" (the flow solve failed)
+        # | "pressure" (non-finite) | "flow" (the flow solve failed): REASONS
         self.reason = reason
+
+
+REASONS = ("iterations", "equilibrium", "dynamic", "pressure", "flow")
 
 
 @dataclass
@@ -78,6 +81,7 @@ class IncrementResult:
     iterations: int
     residuals: list = field(default_factory=list)   # relative residual per iteration
     halvings: int = 0
+    halved_because: list = field(default_factory=list)   # per halving: (reason, message) of the failed attempt
     p_mech: np.ndarray | None = None   # (C,) relative pressure the mechanics carried [Pa]
     volume_residual: float = 0.0       # largest cluster volume residual of the accepted iterate [-]
     verified: bool = True              # the accepted iterate passed the update, volume and quasi-static tests
@@ -184,14 +188,16 @@ def torn_inflow(failure, torn_start, torn, wet_start, w_start, dt: float):
 
 def step_with_halvings(attempt, restore, dt: float, max_halvings: int) -> IncrementResult:
     """``attempt(dt)``; an increment that raises :class:`CouplingDiverged` is retried from the saved state
-    (``restore()``) with dt/2, up to ``max_halvings`` times, then the error is raised with the count."""
-    halvings = 0
+    (``restore()``) with dt/2, up to ``max_halvings`` times, then the error is raised with the count. The
+    result keeps why each attempt failed (``halved_because``)."""
+    halvings, because = 0, []
     while True:
         try:
             res = attempt(dt)
-            res.halvings = halvings
+            res.halvings, res.halved_because = halvings, because
             return res
         except CouplingDiverged as exc:
+            because.append((exc.reason, str(exc)))
             if halvings >= max_halvings:
                 raise CouplingDiverged(f"{exc}; gave up after {halvings} halvings of the increment "
                                        f"(coupling.max_halvings = {max_halvings})", exc.tears,

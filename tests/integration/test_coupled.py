@@ -45,6 +45,15 @@ def test_each_increment_records_its_wall_time_and_the_summary_splits_it_at_the_f
     assert wall.sum() < s["wall_s"]
 
 
+def test_every_halving_is_counted_under_the_reason_its_attempt_failed(tiny):
+    case, s, hist, out = tiny
+    from adapters.coupling import REASONS
+    by = s["halvings_by_reason"]
+    assert set(by) == set(REASONS) and sum(by.values()) == s["halvings"] == int(hist["halvings"].sum())
+    for why in REASONS:
+        assert by[why] == int(hist[f"halvings_{why}"].sum())
+
+
 def test_the_liquid_is_conserved_across_every_increment_and_tear(tiny):
     # the film rule and the paper's torn-channel rule (failure.torn_liquid = "delivered"): the network's
     # liquid changes only by compression and by what the crack takes, per increment to the flow solve's

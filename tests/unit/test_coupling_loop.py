@@ -130,6 +130,9 @@ def test_an_increment_that_leaves_a_grain_unbalanced_once_torn_is_shortened(tiny
         loop.torn[0] = True                          # once a channel has torn, the force balance is checked
         res = loop.step(0.5)
         assert res.halvings == 1 and res.dt == pytest.approx(0.25)
+        # the result says why: the failed attempt's reason and message
+        (why, msg), = res.halved_because
+        assert why == "dynamic" and "grain 7 is left with an unbalanced force of 20 x" in msg
     strict = load_case("gs094", ["geometry.n_grains=20", "geometry.box=[2.7e-4,2.7e-4,2.7e-4]",
                                  "effects.failure=false", "coupling.max_halvings=0"])
     with make_flow_solver("scipy", ms.network, case["geometry"]["box"], "direct") as flow:

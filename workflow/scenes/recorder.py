@@ -8,12 +8,15 @@ for a solver without DEM), the liquid balance liquid_start,
 _volume, _compression, _faces, _delivered, _crack, _lost [m3] (FlowParticipant.liquid_balance; NaN without
 flow)), each grain's von Mises stress [Pa],
 the increment's wall time wall_s [s] (all its attempts; a cost, not part of the answer: two runs differ in it),
+the halvings by the reason the attempt failed, halvings_<reason> (adapters.coupling.loop.REASONS),
 the torn flags and the increment at which each channel tore; the ParaView time series
 (workflow/timeseries.py). At the end: Figs. 5-7 and the scene's summary figures.
 """
 from __future__ import annotations
 
 import numpy as np
+
+from adapters.coupling import REASONS
 
 from ..output import box_axes, finish_plot
 from ..timeseries import TensileSeries
@@ -114,6 +117,7 @@ class TensileRecorder:
                       volume_residual=res.volume_residual, verified=float(res.verified), pinned=float(res.pinned),
                       limit_tears=res.limit_tears, unbalanced=mech.last_unbalanced,
                       unbalanced_grain=mech.last_unbalanced_grain, dem_steps=mech.last_dem_steps, wall_s=wall,
+                      **{f"halvings_{r}": sum(1 for why, _ in res.halved_because if why == r) for r in REASONS},
                       **liquid_columns(res.liquid), **solid_columns(res.solid))
         self.tear_increment[res.torn & (self.tear_increment < 0)] = len(self.hist.rows) - 1
         self.vm_hist.append(mech.grain_von_mises(st, res.p_mech))
@@ -182,6 +186,7 @@ class TensileRecorder:
             "static_mechanism_ratio": fracture.static_ratio,
             "dem_steps_per_increment": mech_cfg["steps_per_increment"],
             "halvings": int(sum(r["halvings"] for r in rows)),
+            "halvings_by_reason": {why: int(sum(r.get(f"halvings_{why}", 0) for r in rows)) for why in REASONS},
             "unconverged_increments": int(sum(1 for r in rows if not r["verified"])),
             "volume_residual_max": float(max((r["volume_residual"] for r in rows), default=0.0)),
             "pinned_increments": int(sum(1 for r in rows if r["pinned"])),

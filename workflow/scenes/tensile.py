@@ -105,7 +105,8 @@ def run(ctx) -> dict:
             bar.set_postfix_str(f"stress {sigma / 1e6:7.3f} MPa, it {res.iterations}, torn {int(res.torn.sum())}")
             if len(record.rows) % 10 == 0 or res.new_tears or res.halvings:
                 log.say(f"strain {strain:.4f}: stress {sigma / 1e6:.3f} MPa, mean p {record.rows[-1]['p_mean'] / 1e6:.3f} MPa, "
-                        f"{int(res.torn.sum())} torn (+{res.new_tears}), {res.iterations} iterations, {res.halvings} halvings")
+                        f"{int(res.torn.sum())} torn (+{res.new_tears}), {res.iterations} iterations, {res.halvings} halvings"
+                        + "".join(f"; halved: {msg[:200]}" for _, msg in res.halved_because))
             bar.update(strain - bar.n)
             record.fields(res, sigma)
             if fracture.fractured(strain, sigma):
