@@ -8,8 +8,8 @@ coupling:  wall time and iterations of the gs094 scene to a strain of 0.005 with
 scaling:   the coupled tensile test (gs094, YADE + FreeFEM) at N = 100, 400, 1000 grains to a strain of 0.005:
            wall per increment, coupling iterations, DEM steps per advance, the shares of the wall time spent
            waiting on YADE, on FreeFEM and in the coordinator, and the cost exponent in N.
-fracture:  the same test at 1000 grains to bulk fracture (not in the default list: about an hour, extrapolated
-           from the scaling rows; not yet run at 1000 grains).
+fracture:  the same test at 1000 grains to bulk fracture (not in the default list: 95 min measured in session 10
+           beside 1-2 other simulations; the row splits the time at the first tear).
 smoothness: how smooth the coupled map H(x) = flow(mechanics(x)) is where the coupling looks for its root
            (gs094, 100 grains, after 10 increments, one liquid cluster): H at the root found by secant steps
            and at x* (1 +- d) for d = 1e-6 ... 1e-2; the slope dH/dx over each d, the width change, and how
