@@ -13,7 +13,8 @@ fracture:  the same test at 1000 grains to bulk fracture (not in the default lis
 smoothness: how smooth the coupled map H(x) = flow(mechanics(x)) is where the coupling looks for its root
            (gs094, 100 grains, after 10 increments, one liquid cluster): H at the root found by secant steps
            and at x* (1 +- d) for d = 1e-6 ... 1e-2; the slope dH/dx over each d, the width change, and how
-           many grains moved by more than 1e-11 m. A smooth map has one slope at every d.
+           many grains moved by more than 1e-11 m, and H at x* evaluated twice (repeat_dH_Pa: 0 when the
+           restore is exact). A smooth map has one slope at every d.
 accuracy:  what accuracy costs: the same run with finer DEM steps, tighter coupling tolerances, finer flow meshes.
 mesh:      the flow mesh (benchmarks/mesh.py): nodes, build and solve time per refinement, convergence of
            the permeability and of one coupled increment, Richardson estimates and the fan mesh's error.
@@ -224,6 +225,7 @@ def bench_smoothness(increments=10, rel=(1e-6, 1e-5, 1e-4, 1e-3, 1e-2)):
             x_a, h_a, x_b = x_b, h_b, x_c
             h_b = H(x_b)[0]
         h0, st0 = H(x_b)
+        repeat = float(H(x_b)[0][0] - h0[0])      # the same point again: the restore's reproducibility
         for d in rel:
             for sign in (1.0, -1.0):
                 x = x_b * (1 + sign * d)
@@ -233,7 +235,7 @@ def bench_smoothness(increments=10, rel=(1e-6, 1e-5, 1e-4, 1e-3, 1e-2)):
                 rows.append({"rel_offset": sign * d, "x_root_Pa": float(x_b[0]), "dx_Pa": float(x[0] - x_b[0]),
                              "dH_Pa": float(h[0] - h0[0]), "slope_dH_dx": float((h[0] - h0[0]) / (x[0] - x_b[0])),
                              "max_dw_m": float(np.abs(dw).max()), "grains_moved": int(np.sum(moved > 1e-11)),
-                             "clusters": int(m)})
+                             "clusters": int(m), "repeat_dH_Pa": repeat})
                 print(json.dumps(rows[-1]), flush=True)
     finally:
         mods.close()
