@@ -63,10 +63,12 @@ class Scene:
 
     # ---- set-up ---------------------------------------------------------------------------------
     def setup(self, pos, vol, pairs, area, normal, centroid, h0, blocked, blocked_rot, vimp, params, bonds=None,
-              bond_k=None):
+              bond_k=None, dil=None, dil_lam=None):
         """Bodies at ``pos`` (grains, or the sub-particles of the bonded model); ``pairs`` are channel
-        members between bodies; optional ``bonds`` (B, 2) with stiffnesses ``bond_k`` (B, 2: k_n, k_s)
-        are cohesive elastic links between sub-particles of one grain (CohFrict, never breaking)."""
+        members between bodies; optional ``bonds`` (B, 2) with stiffnesses ``bond_k`` (B, 3: k_n, k_s,
+        Ludwik cross-section) are cohesive elastic links between sub-particles of one grain (CohFrict,
+        never breaking); optional ``dil`` (D, 3: bond index, c of its first and second body) and
+        ``dil_lam`` (lambda' [Pa]) the dilatation term of the bonded model (:meth:`dilatation`)."""
         W, O, utils = self.W, self.O, self.utils
         from yade.minieigenHP import Vector3
         self.V3 = Vector3
@@ -134,6 +136,22 @@ class Scene:
         np.add.at(ksum, self.bonds[:, 0], bond_k[:, :2].sum(axis=1))      # bonds are always active
         np.add.at(ksum, self.bonds[:, 1], bond_k[:, :2].sum(axis=1))
         self.bond_kn, self.bond_area, self.bond_d = bond_k[:, 0].copy(), bond_k[:, 2].copy(), db
+        # dilatation term: W = sum_i lambda' V_i theta_i^2 / 2 over the sub-particles, theta_i = sum_b c_ib e_b
+        # over its axial bonds b (e_b the bond strain); forces along those bonds from the positions at the
+        # start of each step. Its stiffness on a sub-particle, lambda' V sum c^2 / l^2 per bond, adds to
+        # the mass scaling's sum
+        self.dil_lam = 0.0 if dil_lam is None or dil is None or len(dil) == 0 else float(np.ravel(dil_lam)[0])
+        if self.dil_lam != 0.0:
+            self.dil_b = dil[:, 0].astype(int)
+            self.dil_ca, self.dil_cb = dil[:, 1].astype(float), dil[:, 2].astype(float)
+            self.dil_a, self.dil_bb = self.bonds[self.dil_b, 0], self.bonds[self.dil_b, 1]
+            self.dil_l0 = db[self.dil_b]
+            self.vol = np.asarray(vol, float)
+            self.dil_nodes = np.unique(np.concatenate([self.dil_a, self.dil_bb]))
+            kd = abs(self.dil_lam) * (self.vol[self.dil_a] * self.dil_ca + self.vol[self.dil_bb] * self.dil_cb) \
+                / self.dil_l0 ** 2
+            np.add.at(ksum, self.dil_a, kd)
+            np.add.at(ksum, self.dil_bb, kd)
         self.mass = mass_factor * (kmax + ksum) * dt ** 2
         r_eq = (3 * vol / (4 * np.pi)) ** (1 / 3)
         self.inertia = 0.4 * self.mass * r_eq ** 2 * 4.0   # rotational stiffness ~ k r^2 (x4 margin)
@@ -192,8 +210,41 @@ class Scene:
         return [np.array([N, C, dt, self.mass.mean()])]
 
     def positions(self):
-        O = self.O
-        return np.array([tuple(O.bodies[c].state.pos) for c in self.clump])
+        """(N, 3) positions of the bodies [m] (one C++ pass per axis over the scene's bodies: ~0.15 us per
+        body against ~3.5 us for a Python loop over their states)."""
+        from yade import _utils
+        ids = np.asarray(self.clump)
+        return np.column_stack([np.asarray(_utils.coordsAndDisplacements(k)[0])[ids] for k in range(3)])
+
+    def dilatation(self, x=None):
+        """The dilatation term of the bonded model at positions ``x``: (force on each body (N, 3) [N], bond
+        tension T_b along the axial bonds [N], theta per body [-], energy [J])."""
+        x = self.positions() if x is None else x
+        a, b = self.dil_a, self.dil_bb
+        d = x[b] - x[a]
+        L = np.linalg.norm(d, axis=1)
+        e = L / self.dil_l0 - 1.0
+        theta = np.bincount(a, weights=self.dil_ca * e, minlength=self.N) + \
+            np.bincount(b, weights=self.dil_cb * e, minlength=self.N)
+        T = self.dil_lam * (self.vol[a] * theta[a] * self.dil_ca + self.vol[b] * theta[b] * self.dil_cb) / self.dil_l0
+        f = (T / L)[:, None] * d                       # on a, towards b for T > 0; minus on b
+        F = np.zeros((self.N, 3))
+        for k in range(3):
+            F[:, k] = np.bincount(a, weights=f[:, k], minlength=self.N) - np.bincount(b, weights=f[:, k], minlength=self.N)
+        return F, T, theta, 0.5 * self.dil_lam * float((self.vol * theta ** 2).sum())
+
+    def step(self):
+        """One DEM step; with the dilatation term, its forces from the positions the step starts from are
+        set as permanent forces beside the pressure forces first."""
+        if self.dil_lam != 0.0:
+            if getattr(self, "dil_ids", None) is None:
+                self.dil_ids = [self.clump[i] for i in self.dil_nodes]
+            F = self.permF_p + self.dilatation()[0]
+            setF, V3 = self.O.forces.setPermF, self.V3
+            for cid, f in zip(self.dil_ids, F[self.dil_nodes].tolist()):     # plain floats: ~3x faster
+                setF(cid, V3(*f))
+            self.permF = F
+        self.O.step()
 
     def orientations(self):
         """(N, 3, 3) rotation matrices of the grains (clump orientations)."""
@@ -232,7 +283,7 @@ class Scene:
         for i, cid in enumerate(self.clump):
             O.forces.setPermF(cid, V3(*F[i]))
             O.forces.setPermT(cid, V3(*T[i]))
-        self.permF, self.permT = F, T
+        self.permF_p, self.permF, self.permT = F, F.copy(), T
 
     def kinetic(self):
         """Non-affine kinetic energy: velocities minus the least-squares affine field v0 + G x [J].
@@ -269,6 +320,8 @@ class Scene:
             if self.ks[c] > 0 and not self.torn[c]:
                 fs = self.Is[c].phys.shearForce.norm()
                 e += 0.5 * fs * fs / self.ks[c]
+        if self.dil_lam != 0.0:
+            e += self.dilatation()[3]
         return e
 
     def advance(self, p_rel, torn, n_steps, relax_dt, n_samples, dt_step=0.0, settle_max=0, ke_tol=0.0,
@@ -300,7 +353,7 @@ class Scene:
         else:
             every = max(1, n_steps // max(1, int(n_samples)))
             for s in range(n_steps):
-                O.step()
+                self.step()
                 if (s + 1) % every == 0:
                     ke_max = max(ke_max, self.kinetic())
             self.time += dt_inc
@@ -386,7 +439,7 @@ class Scene:
             st = O.bodies[cid].state
             st.vel = V3(*[scale * float(self.vimp[i][k] if self.blocked[i][k] else v[i][k]) for k in range(3)])
             st.angVel = V3(*[scale * float(w[i][k]) if self.rot_free[i][k] else 0.0 for k in range(3)])
-        O.step()
+        self.step()
         for cid in self.clump:
             st = O.bodies[cid].state
             st.vel = V3(0, 0, 0)
@@ -404,7 +457,7 @@ class Scene:
         O.dt = self.dt0
         # the forces of a step are those of the positions it starts from: one step first, so that the
         # check sees the forces of the state it judges
-        O.step()
+        self.step()
         done = 1
         ke_max = 0.0
 
@@ -424,7 +477,7 @@ class Scene:
                     st.angVel = V3(0, 0, 0)
             n = min(every, max_steps - done)
             for _ in range(n):
-                O.step()
+                self.step()
             done += n
             uf, ke, ok = check()
         ke_max = max(ke_max, ke)
@@ -458,7 +511,7 @@ class Scene:
                 st.vel = V3(*[float(st.vel[k]) if self.blocked[i][k] else 0.0 for k in range(3)])
                 st.angVel = V3(0, 0, 0)
             for _ in range(check):
-                O.step()
+                self.step()
             done += check
             ke = self.kinetic()
         for i in moving:
@@ -512,6 +565,10 @@ class Scene:
         sgn_b = np.array([1.0 if i.id2 == self.mem_s[b] else -1.0 for i, b in zip(self.Ib, self.bonds[:, 1])])
         Fb = (np.array([tuple(i.phys.normalForce) for i in self.Ib]).reshape(-1, 3)
               + np.array([tuple(i.phys.shearForce) for i in self.Ib]).reshape(-1, 3)) * sgn_b.reshape(-1, 1)
+        if self.dil_lam != 0.0:            # the dilatation term's force along the axial bonds, on their second body
+            n_b = x[self.dil_bb] - x[self.dil_a]
+            T = self.dilatation(x)[1]
+            Fb[self.dil_b] -= (T / np.linalg.norm(n_b, axis=1))[:, None] * n_b
         for i in self.Ib:
             e_n, e_s = i.phys.normalForce.norm(), i.phys.shearForce.norm()
             if i.phys.kn > 0:

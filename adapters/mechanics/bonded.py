@@ -1,14 +1,32 @@
 """Bonded grain model: each grain a cluster of sub-particles (the deformable-particle DEM proper).
 
-Sub-particles: the centres of a cubic lattice filling the box (spacing s_x, s_y, s_z close to
+Sub-particles: the centres of a cubic lattice filling the box (spacing s close to
 (V_grain,mean / n_sub)^(1/3), a whole number of cells per edge), each given to the grain of the
-nearest nucleus, so the clusters tile the box exactly as the Voronoi cells do (to lattice
-resolution). A sub-particle u has volume s_x s_y s_z, translations only (its rotation is carried by
-its neighbours' relative translations).
-- bonds (inside a grain): between axial lattice neighbours, k_n = E A_perp / s_axis and
-  k_s = G A_perp / s_axis with G = E / (2 (1 + nu)); a simple cubic lattice of axial springs has
-  Young's modulus exactly E along each axis (tested) and G in shear; the bonds relax by Ludwik's law
-  (n = 0) at the end of each increment, so the grain is elasto-viscoplastic as in the paper;
+nearest nucleus, so the clusters tile the box as the Voronoi cells do (to lattice resolution). A
+sub-particle has volume s^3 and translations only.
+
+Elasticity of a grain (isotropic, Young's modulus E [Pa], Poisson's ratio nu) = pair bonds + a
+dilatation term:
+- pair bonds (central: normal stiffness only, k_s = 0, so a rigid rotation of a grain loads nothing)
+  between lattice neighbours of one grain, k_1 = 2 k along the axes (length s), k_2 = k along the face
+  diagonals (s sqrt 2), k_3 = 3 k / 8 along the body diagonals (s sqrt 3). A bond of stiffness k_b,
+  length l, direction n contributes k_b l^2 n_i n_j n_k n_l / s^3 to the elastic tensor, which gives
+      C_11 = (k_1 + 2 k_2 + 4 k_3 / 3) / s = 4.5 k / s,   C_12 = C_44 = (k_2 + 4 k_3 / 3) / s = 1.5 k / s:
+  isotropic (C_44 = (C_11 - C_12) / 2) with Lame constants lambda = mu = 1.5 k / s, i.e. Poisson's
+  ratio 1/4, the bound of every central pair lattice (Cauchy's relation). k = mu s / 1.5 with
+  mu = E / (2 (1 + nu));
+- the dilatation term (many-body, as in state-based peridynamics) supplies the rest of lambda:
+      W_dil = sum_i lambda' V_i theta_i^2 / 2,   theta_i = sum_{axial bonds b of i} c_ib e_b,
+      lambda' = lambda - mu = mu (4 nu - 1) / (1 - 2 nu),   lambda = 2 mu nu / (1 - 2 nu),
+  e_b = |x_j - x_i| / l_b - 1 the bond's strain and c_ib = 1 / (the number of i's axial bonds along that
+  axis: 2 inside a grain, 1 on its surface), so that theta_i = tr(eps) for a homogeneous strain. Its
+  force acts along the axial bonds, T_b = lambda' (V_i theta_i c_ib + V_j theta_j c_jb) / l_b [N]
+  (tension for theta > 0 pulls the pair together); it depends on bond lengths only, so it is
+  rotation invariant, and it is evaluated from the positions at the start of every DEM step
+  (yade_scripts/grains_server.py). Grain creep: the pair bonds relax by Ludwik's law (n = 0) at the end
+  of each increment as bars (cross-section c k_b l_b / E), in tension or compression; the dilatation
+  term stays elastic (viscoplastic flow is isochoric); c (:func:`ludwik_section_factor`) makes the
+  steady isochoric uniaxial flow stress Ludwik's k_s r^m;
 - channel members (between sub-particles of two grains): lattice neighbours (axial, face and body
   diagonals) of different grains whose centre line lies within 60 degrees of the facet normal; each
   carries A_f / n_f of its facet f: the same normal member (no tension, gap 2 h_f, k_n = E A / d),
@@ -32,11 +50,61 @@ OFFSETS = AXIAL + [(1, 1, 0), (1, -1, 0), (1, 0, 1), (1, 0, -1), (0, 1, 1), (0, 
                    (1, 1, 1), (1, 1, -1), (1, -1, 1), (1, -1, -1)]
 
 
-def bond_stiffness(s: np.ndarray, axis: int, E: float, nu: float) -> tuple[float, float, float]:
-    """(k_n, k_s, A_perp) of an axial bond of a lattice with spacings s [m]: E A_perp / s_axis,
-    G A_perp / s_axis and its cross-section (for the Ludwik relaxation of the bond)."""
-    perp = float(np.prod(np.delete(s, axis)))
-    return E * perp / s[axis], E / (2 * (1 + nu)) * perp / s[axis], perp
+FAMILY = [0] * 3 + [1] * 6 + [2] * 4           # axial, face diagonal, body diagonal (OFFSETS order)
+BOND_WEIGHT = (2.0, 1.0, 3.0 / 8.0)             # k_1 : k_2 : k_3, isotropic (module docstring)
+
+
+def lame(E: float, nu: float) -> tuple[float, float]:
+    """(mu, lambda') [Pa]: the shear modulus and the part of Lame's lambda the dilatation term carries."""
+    mu = E / (2 * (1 + nu))
+    return mu, mu * (4 * nu - 1) / (1 - 2 * nu)
+
+
+def ludwik_section_factor(m: float, nu: float) -> float:
+    """Factor c on the bonds' Ludwik cross-section k_b l_b / E such that the lattice, in steady uniaxial
+    flow along x at rate r (isochoric: D = r diag(1, -1/2, -1/2)), carries Ludwik's flow stress k_s r^m.
+    A bond of direction n then relaxes at its own strain rate e_b = n . D n and carries the force
+    c (k_b l_b / E) k_s |e_b|^m sign(e_b); with the lateral stress zero (the dilatation term's pressure
+    balances it), sigma_xx = (1 / s^3) sum_b f_b l_b (n_x^2 - n_y^2) per sub-particle, so
+        c = E s^3 / sum_b k_b l_b^2 |e_b / r|^m sign(e_b) (n_x^2 - n_y^2)
+          = 3 (1 + nu) / sum_b w_b (l_b / s)^2 |e_b / r|^m sign(e_b) (n_x^2 - n_y^2)
+    (k_b = w_b mu s / 1.5, mu = E / (2 (1 + nu)); the sum over the 13 bonds of a sub-particle)."""
+    total = 0.0
+    for off, fam in zip(OFFSETS, FAMILY):
+        n = np.asarray(off, float) / np.linalg.norm(off)
+        rate = n[0] ** 2 - 0.5 * (n[1] ** 2 + n[2] ** 2)
+        total += BOND_WEIGHT[fam] * (fam + 1.0) * abs(rate) ** m * np.sign(rate) * (n[0] ** 2 - n[1] ** 2)
+    return 3 * (1 + nu) / total
+
+
+def grain_lattice(idx: np.ndarray, grain: np.ndarray, s: float, E: float, nu: float, m: float = 1.0):
+    """Bonds of sub-particles at lattice indices ``idx`` (M, 3), spacing ``s`` [m], owned by ``grain`` (M,):
+    (bonds (B, 2), bond_k (B, 3): k_n [N/m], k_s = 0, Ludwik cross-section c k_n l / E [m2] with c of
+    :func:`ludwik_section_factor` for Ludwik's rate exponent ``m``; dilatation
+    (D, 3): bond index, c of its first and of its second sub-particle; lambda' [Pa])."""
+    mu, lam_d = lame(E, nu)
+    k = mu * s / 1.5
+    c = ludwik_section_factor(m, nu)
+    lin = {tuple(i): n for n, i in enumerate(np.asarray(idx).tolist())}
+    bonds, bond_k, axis = [], [], []
+    for off, fam in zip(OFFSETS, FAMILY):
+        kb = BOND_WEIGHT[fam] * k
+        length = s * np.sqrt(fam + 1.0)
+        for (i, j, l), u in lin.items():
+            v = lin.get((i + off[0], j + off[1], l + off[2]))
+            if v is not None and grain[u] == grain[v]:
+                bonds.append((u, v))
+                bond_k.append((kb, 0.0, c * kb * length / E))
+                axis.append(AXIAL.index(off) if fam == 0 else -1)
+    bonds = np.asarray(bonds, dtype=np.int64).reshape(-1, 2)
+    bond_k = np.asarray(bond_k).reshape(-1, 3)
+    axis = np.asarray(axis, dtype=np.int64)
+    ax = np.flatnonzero(axis >= 0)
+    count = np.zeros((len(idx), 3))             # axial bonds per sub-particle and axis
+    np.add.at(count, (bonds[ax, 0], axis[ax]), 1.0)
+    np.add.at(count, (bonds[ax, 1], axis[ax]), 1.0)
+    dil = np.column_stack([ax, 1.0 / count[bonds[ax, 0], axis[ax]], 1.0 / count[bonds[ax, 1], axis[ax]]])
+    return bonds, bond_k, dil, lam_d
 
 
 def build_units(mechanics, material, box, ms, n_sub: int):
@@ -58,8 +126,11 @@ def build_units(mechanics, material, box, ms, n_sub: int):
     for c, f in enumerate(inner):
         a, b = t.facet_grains[f]
         key[(min(a, b), max(a, b))] = c
-    bonds, bond_k, pairs, pair_ch = [], [], [], []
-    E, nu = material.E, material.nu
+    if np.ptp(s) > 1e-9 * s.mean():
+        raise ValueError(f"geometry.box = {box.tolist()}: the bonded model needs a cubic lattice (equal cells per "
+                         f"edge length); make the box edges whole multiples of one spacing")
+    bonds, bond_k, dil, lam_d = grain_lattice(idx, grain, float(s.mean()), material.E, material.nu, material.m)
+    pairs, pair_ch = [], []
     for off in OFFSETS:
         o = np.array(off)
         lo = np.maximum(0, -o)
@@ -68,11 +139,6 @@ def build_units(mechanics, material, box, ms, n_sub: int):
         sl_b = tuple(slice(lo[k] + o[k], hi[k] + o[k]) for k in range(3))
         ua, ub = lin[sl_a].ravel(), lin[sl_b].ravel()
         same = grain[ua] == grain[ub]
-        if off in AXIAL:
-            k = bond_stiffness(s, AXIAL.index(off), E, nu)
-            for u, v in zip(ua[same], ub[same]):
-                bonds.append((u, v))
-                bond_k.append(k)
         for u, v in zip(ua[~same], ub[~same]):
             c = key.get((min(grain[u], grain[v]), max(grain[u], grain[v])))
             if c is None:
@@ -121,7 +187,7 @@ def build_units(mechanics, material, box, ms, n_sub: int):
                       normal=t.facet_normal[inner[pair_ch]], centroid=0.5 * (pos[pairs[:, 0]] + pos[pairs[:, 1]]),
                       h0=ms.channels.half_width[pair_ch], blocked=blocked, blocked_rot=np.ones((len(pos), 3), bool),
                       vimp=vimp, on_face=on_face, box=box, pulled_face=pulled)
-    return scene, grain, pair_ch, np.asarray(bonds, dtype=np.int64).reshape(-1, 2), np.asarray(bond_k).reshape(-1, 3)
+    return scene, grain, pair_ch, bonds, bond_k, dil, lam_d
 
 
 class BondedYadeMechanics(YadeMechanics):
@@ -129,13 +195,14 @@ class BondedYadeMechanics(YadeMechanics):
 
     def __init__(self, mechanics, material, box, ms, h_min, viscoplastic=True, *, dt_step, damping, mass_factor,
                  dt_inc=None):
-        scene, self.unit_grain, self.pair_channel, self.bonds, bond_k = build_units(mechanics, material, box, ms,
-                                                                                   mechanics.sub_particles)
+        scene, self.unit_grain, self.pair_channel, self.bonds, bond_k, dil, lam_d = build_units(
+            mechanics, material, box, ms, mechanics.sub_particles)
         self.channels_count = len(ms.channels.half_width)
         self.n_grains_ = ms.tess.n_grains
         self.nuclei = ms.tess.nuclei
         super().__init__(scene, material, h_min, viscoplastic, dt_step=dt_step, damping=damping,
-                         mass_factor=mass_factor, extra=(self.bonds, bond_k), dt_inc=dt_inc)
+                         mass_factor=mass_factor, extra=(self.bonds, bond_k, dil, np.array([lam_d])),
+                         dt_inc=dt_inc)
 
     def _per_channel(self, v, how="mean"):
         C = self.channels_count

@@ -91,15 +91,16 @@ def test_halving_the_time_step_changes_the_curve_by_less_than_one_percent(tmp_re
 
 
 def test_bonded_curve_converges_as_the_time_step_is_halved(tmp_results):
-    # the bonded lattice converges more slowly: measured at strain 1.5e-3, 161.5 / 151.0 / 147.3 kPa
-    # with 2000 / 4000 / 8000 steps per increment (1000 steps: 173.9 kPa, 18% stiff). Asserted: the
-    # change shrinks with each halving and the last halving changes the curve by < 4% of its maximum
-    # (measured 3.3%, at the second increment)
-    curves = dry_curves(tmp_results, "bonded", (2000, 4000, 8000))
+    # the bonded lattice (pair bonds + dilatation term) converges more slowly than the lumped model:
+    # measured at strain 5e-4 / 1.5e-3, 50.70 / 143.52, 48.02 / 141.55, 47.40 / 140.31 kPa with 1000 / 2000
+    # / 4000 steps per increment (8000 steps: 47.03 / 140.20). Asserted: the change shrinks with each
+    # halving (measured 2.68 then 1.24 kPa) and the last halving changes the curve by < 1.5% of its
+    # maximum (measured 0.9%, at the third increment)
+    curves = dry_curves(tmp_results, "bonded", (1000, 2000, 4000))
     d1 = np.abs(curves[0] - curves[1]).max()
     d2 = np.abs(curves[1] - curves[2]).max()
     assert d2 < 0.6 * d1
-    assert d2 <= 0.04 * np.abs(curves[2]).max()
+    assert d2 <= 0.015 * np.abs(curves[2]).max()
 
 
 def test_a_dead_yade_stops_the_run_with_a_clear_message():
@@ -115,63 +116,135 @@ def test_bonded_suction_gives_stress_minus_p(tmp_results):
     assert s["stress_xx_Pa"] == pytest.approx(-s["imposed_pressure_Pa"], rel=0.02)
 
 
-def bonded_block(sign, rate=1e-3, viscoplastic=False):
-    """A 4 x 4 x 4 block of sub-particles bonded as inside a grain, rollers on x = 0, y = 0, z = 0,
-    x = L pulled (sign +1) or pushed (-1) at rate, supports at the outer unit centres."""
-    from adapters.mechanics.bonded import bond_stiffness
-    n, s = 4, 2.5e-5
+def bonded_block(load, rate=1e-3, viscoplastic=False, n=6, s=2.5e-5):
+    """A block of n^3 sub-particles bonded as inside one grain (adapters.mechanics.bonded.grain_lattice),
+    supports at the outer sub-particle centres. ``load``:
+    - ("tension", ax, sign): rollers on the three low faces, the high face ax pulled (+1) or pushed (-1);
+    - ("pure", ax, other): as tension, and the high face ``other`` pushed at the same rate (pure shear);
+    - ("affine", H): every sub-particle moves with the velocity rate (H X) (a homogeneous strain rate
+      rate sym(H), imposed).
+    Returns the solver, its scene, the lattice indices and the bonds."""
+    from adapters.mechanics.bonded import grain_lattice
+    from adapters.mechanics.yade import YadeMechanics
     idx = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
     pos = (idx + 0.5) * s
-    lin = {tuple(i): k for k, i in enumerate(idx.tolist())}
-    bonds, bk = [], []
-    for (i, j, k), u in lin.items():
-        for ax, off in enumerate(((1, 0, 0), (0, 1, 0), (0, 0, 1))):
-            v = lin.get((i + off[0], j + off[1], k + off[2]))
-            if v is not None:
-                bonds.append((u, v))
-                bk.append(bond_stiffness(np.full(3, s), ax, E, MAT.nu))
+    bonds, bond_k, dil, lam = grain_lattice(idx, np.zeros(len(idx), int), s, E, MAT.nu, MAT.m)
     L = n * s
     blocked = np.zeros((len(pos), 3), bool)
     vimp = np.zeros((len(pos), 3))
-    for ax in range(3):
-        blocked[idx[:, ax] == 0, ax] = True
-    blocked[idx[:, 0] == n - 1, 0] = True
-    vimp[idx[:, 0] == n - 1, 0] = sign * rate * (L - s)     # supports at the outer unit centres
     on_face = np.zeros((len(pos), 6), bool)
-    on_face[idx[:, 0] == n - 1, 1] = True
+    if load[0] == "affine":
+        blocked[:] = True
+        vimp[:] = rate * (pos - pos[0]) @ np.asarray(load[1], float).T
+    else:
+        for k in range(3):
+            blocked[idx[:, k] == 0, k] = True
+        pulled = [(load[1], load[2])] if load[0] == "tension" else [(load[1], 1.0), (load[2], -1.0)]
+        for ax, sign in pulled:
+            top = idx[:, ax] == n - 1
+            blocked[top, ax] = True
+            vimp[top, ax] = sign * rate * (L - s)      # supports at the outer sub-particle centres
+            on_face[top, 2 * ax + 1] = True
     scene = MechScene(pos=pos, vol=np.full(len(pos), s ** 3), pairs=np.zeros((0, 2), int), area=np.zeros(0),
                       normal=np.zeros((0, 3)), centroid=np.zeros((0, 3)), h0=np.zeros(0), blocked=blocked,
                       blocked_rot=np.ones((len(pos), 3), bool), vimp=vimp, on_face=on_face,
-                      box=np.array([L, L, L]), pulled_face=1)
-    from adapters.mechanics.yade import YadeMechanics
-    return YadeMechanics(scene, MAT, 1e-7, viscoplastic, dt_step=1e-4, damping=0.7, mass_factor=4.0,
-                         extra=(np.asarray(bonds), np.asarray(bk))), scene
+                      box=np.array([L, L, L]), pulled_face=2 * load[1] + 1 if load[0] != "affine" else 1)
+    mech = YadeMechanics(scene, MAT, 1e-7, viscoplastic, dt_step=1e-4, damping=0.7, mass_factor=4.0,
+                         extra=(bonds, bond_k, dil, np.array([lam])))
+    return mech, scene, idx, bonds
 
 
-@pytest.mark.parametrize("sign", [1.0, -1.0], ids=["tension", "compression"])
-def test_bonded_solid_has_youngs_modulus_E(sign):
-    # the apparent modulus is E within 5% (the simple cubic lattice of axial springs is exact along its
-    # axes; the tolerance covers the quasi-static dynamics; measured 0.03%)
-    rate = 1e-3
-    mech, scene = bonded_block(sign, rate)
+def bulk_strain_stress(mech, st, idx, bonds, n, s=2.5e-5):
+    """(strain, stress [Pa]) inside the block: the least-squares displacement gradient over the
+    sub-particles at least one layer inside, and the Love-Weber stress (1 / (M s^3)) sum_i sum_{b at i}
+    -F_b (x) l_b / 2 of the M at least two layers inside (F_b the bond's force on its second body,
+    dilatation term included; l_b = x_2 - x_1): their bonds reach no surface sub-particle, whose
+    dilatation acts through its one axial bond per axis)."""
+    x, X = st.positions, mech.scene.pos
+    fit = np.all((idx >= 1) & (idx <= n - 2), axis=1)
+    inner = np.all((idx >= 2) & (idx <= n - 3), axis=1)
+    A = np.column_stack([np.ones(fit.sum()), X[fit]])
+    H = np.linalg.lstsq(A, (x - X)[fit], rcond=None)[0][1:].T
+    lb = x[bonds[:, 1]] - x[bonds[:, 0]]
+    S = np.zeros((3, 3))
+    for end in (0, 1):
+        sel = inner[bonds[:, end]]
+        S += 0.5 * np.einsum("bi,bj->ij", -mech.last_bond_forces[sel], lb[sel])
+    return 0.5 * (H + H.T), S / (inner.sum() * s ** 3)
+
+
+def run_block(load, n=6, increments=4, **kw):
+    mech, scene, idx, bonds = bonded_block(load, n=n, **kw)
     with mech:
-        for _ in range(4):
+        for _ in range(increments):
             st = mech.advance(np.zeros(0), np.zeros(0, bool), 0.05)
-    strain = sign * rate * st.time
-    assert st.stress(scene, 1) / strain == pytest.approx(E, rel=0.05)
+        return (*bulk_strain_stress(mech, st, idx, bonds, n), st, scene)
+
+
+UNIT = np.eye(3)
+
+
+@pytest.mark.parametrize("ax", [0, 1, 2], ids="xyz")
+def test_bonded_lattice_has_the_isotropic_elastic_tensor_of_E_and_nu(ax):
+    # a homogeneous strain imposed on every sub-particle: the stress of the bond and dilatation forces
+    # YADE applies is C : eps, with C exact for the lattice: pair bonds lambda = mu (k_1 : k_2 : k_3 =
+    # 2 : 1 : 3/8), the dilatation term lambda - mu. Uniaxial strain along ax gives C_11 and C_12, simple
+    # shear in the plane (ax, ax + 1) C_44 (isotropy: C_44 = (C_11 - C_12) / 2). Tolerance 0.5%: at the
+    # strain of 2e-4 the bonds' stretch is linear in the strain to 1e-4 of it
+    from adapters.mechanics.bonded import lame
+    mu, lam_d = lame(E, MAT.nu)
+    lam = mu + lam_d
+    eps, S, *_ = run_block(("affine", np.outer(UNIT[ax], UNIT[ax])))
+    e = eps[ax, ax]
+    assert S[ax, ax] / e == pytest.approx(lam + 2 * mu, rel=5e-3)                     # C_11
+    for k in {0, 1, 2} - {ax}:
+        assert S[k, k] / e == pytest.approx(lam, rel=5e-3)                              # C_12
+    b = (ax + 1) % 3
+    eps, S, *_ = run_block(("affine", np.outer(UNIT[ax], UNIT[b])))
+    assert S[ax, b] / (2 * eps[ax, b]) == pytest.approx(mu, rel=5e-3)                   # C_44 = (C_11 - C_12) / 2
+
+
+@pytest.mark.parametrize("ax", [0, 1, 2], ids="xyz")
+@pytest.mark.parametrize("sign", [1.0, -1.0], ids=["tension", "compression"])
+def test_bonded_block_in_uniaxial_stress_has_E_and_nu(ax, sign):
+    # a free 6^3 block pulled (pushed) along ax, rollers on the low faces: in its inside Young's modulus
+    # within 5% and Poisson's ratio within 0.03 of the material's (the issue's bar). The inside is not
+    # quite uniaxial (the supports' layers, one cell away: lateral stress 1.8% of the axial); measured
+    # E 1.004 E, nu 0.284. The block as a whole (reaction over the face area n^2 s^2, the strain of the
+    # supports) is 5.9% softer: the bonds its surface sub-particles lack (docs/deformation.md)
+    eps, S, st, scene = run_block(("tension", ax, sign))
+    lat = [k for k in range(3) if k != ax]
+    assert S[ax, ax] / eps[ax, ax] == pytest.approx(E, rel=0.05)
+    for k in lat:
+        assert -eps[k, k] / eps[ax, ax] == pytest.approx(MAT.nu, abs=0.03)
+    strain = sign * 1e-3 * st.time
+    assert st.stress(scene, 2 * ax + 1) / strain == pytest.approx(0.941 * E, rel=0.01)
+
+
+@pytest.mark.parametrize("plane", [(0, 1), (1, 2), (2, 0)], ids=["xy", "yz", "zx"])
+def test_bonded_block_in_pure_shear_has_G(plane):
+    # pulled along one axis and pushed along another at the same rate: pure shear in that plane, the
+    # inside's shear modulus (s_aa - s_bb) / (2 (e_aa - e_bb)) = E / (2 (1 + nu)) within 5% (measured 0.16%)
+    from adapters.mechanics.bonded import lame
+    a, b = plane
+    eps, S, *_ = run_block(("pure", a, b))
+    assert (S[a, a] - S[b, b]) / (2 * (eps[a, a] - eps[b, b])) == pytest.approx(lame(E, MAT.nu)[0], rel=0.05)
 
 
 def test_bonded_grain_flows_at_ludwiks_stress():
     # pulled at a constant rate the elasto-viscoplastic block tends to the flow stress k_s epsdot^m
-    # (n = 0): 10.6 MPa at 1e-3 /s. Tolerance 5%: the relaxation is applied at the end of each increment
-    # dt, so the stress runs above the flow stress by about E epsdot dt / 2 (0.25 MPa = 2.4% at dt = 0.05 s;
-    # measured +4.9% at dt = 0.1 s)
+    # (n = 0): 10.6 MPa at 1e-3 /s, the bonds' Ludwik cross-section calibrated for steady isochoric flow
+    # (adapters.mechanics.bonded.ludwik_section_factor). The dilatation term stays elastic, so the flow
+    # becomes isochoric only slowly (lateral contraction ratio 0.30 -> 0.36 -> 0.42 at strain 2e-3, 4e-3,
+    # 8e-3) and the stress approaches the flow stress from below: measured 0.899 / 0.941 / 0.949 of it at
+    # those strains. Tolerance 7% at strain 4e-3 (80 increments of 0.05 s; the relaxation at the end of
+    # each increment adds about E epsdot dt / 2 = 2.4%)
     rate = 1e-3
-    mech, scene = bonded_block(1.0, rate, viscoplastic=True)
+    mech, scene, *_ = bonded_block(("tension", 0, 1.0), rate, viscoplastic=True)
     with mech:
         for _ in range(80):
             st = mech.advance(np.zeros(0), np.zeros(0, bool), 0.05)
-    assert st.stress(scene, 1) == pytest.approx(KS * rate ** M, rel=0.05)
+    assert st.stress(scene, 1) == pytest.approx(KS * rate ** M, rel=0.07)
 
 
 def test_bonded_model_resolves_every_channel():
@@ -180,8 +253,8 @@ def test_bonded_model_resolves_every_channel():
     case = load_case("suction", ["mechanics.grain_model=\"bonded\""])
     ms = solidify(case)
     s = case.settings
-    scene, grain, pair_ch, bonds, bond_k = build_units(s.mechanics, s.material, s.geometry.box, ms,
-                                                       s.mechanics.sub_particles)
+    scene, grain, pair_ch, bonds, bond_k, dil, lam_d = build_units(s.mechanics, s.material, s.geometry.box, ms,
+                                                                   s.mechanics.sub_particles)
     assert np.all(np.bincount(pair_ch, minlength=len(ms.channels.half_width)) >= 1)
     assert np.all(grain[scene.pairs[:, 0]] != grain[scene.pairs[:, 1]])          # members cross grains
     assert np.all(grain[bonds[:, 0]] == grain[bonds[:, 1]])                      # bonds stay inside
