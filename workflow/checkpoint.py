@@ -82,7 +82,7 @@ def load_tree(path: Path) -> dict:
 
 # --- the mechanics' own state ---------------------------------------------------------------------
 def mechanics_state(mech, folder: Path) -> dict:
-    if mech.name == "yade":
+    if mech.name in ("yade", "yade-bonded"):          # the same server: Omega.save of the scene
         return mech.dump(folder / "yade.bin")
     if mech.name == "reference":
         return {"q": mech.q, "shift": mech.shift, "torn": mech.torn, "time": mech.time, "h0": mech.h0}
@@ -90,7 +90,7 @@ def mechanics_state(mech, folder: Path) -> dict:
 
 
 def restore_mechanics(mech, folder: Path, d: dict) -> None:
-    if mech.name == "yade":
+    if mech.name in ("yade", "yade-bonded"):
         mech.load(folder / "yade.bin", d)
     else:
         mech.q, mech.shift = np.array(d["q"]), np.array(d["shift"])

@@ -75,6 +75,29 @@ def test_kill9_at_increment_3_then_resume_gives_a_bit_identical_history(tmp_path
     assert not (final(tmp_path) / "checkpoint").exists()    # an ok run has nothing left to resume
 
 
+def test_a_bonded_run_killed_at_increment_3_resumes_to_a_bit_identical_history(tmp_path):
+    # the bonded grain model checkpoints through the same YADE server (Omega.save of its sub-particles,
+    # bonds and members; the dilatation term is rebuilt by the fresh process's set-up)
+    bonded = ["mechanics.grain_model=\"bonded\"", "mechanics.sub_particles=8"]
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    r = run(tmp_path / "a", bonded)
+    assert r.returncode == 0, r.stderr
+    p = start(tmp_path / "b", bonded)
+    try:
+        wait_increments(tmp_path / "b", p, 3)
+        os.kill(solver_pid(p.pid, "yade"), signal.SIGKILL)
+        p.communicate(timeout=60)
+    finally:
+        p.kill()
+    r = run(tmp_path / "b", bonded, resume=True)
+    assert r.returncode == 0, r.stderr
+    s, ref = summary(final(tmp_path / "b")), summary(final(tmp_path / "a"))
+    assert s["status"] == "ok" and s["grain_model"] == "bonded" and s["resumed_from_increment"] in (2, 4)
+    assert same_history(history(final(tmp_path / "b")), history(final(tmp_path / "a"))) == []
+    assert {k: v for k, v in s.items() if k not in TIMING} == {k: v for k, v in ref.items() if k not in TIMING}
+
+
 def test_resume_without_a_checkpoint_is_refused_in_one_line(tmp_path):
     r = run(tmp_path, resume=True)
     assert r.returncode == 2
