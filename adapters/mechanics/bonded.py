@@ -28,7 +28,8 @@ dilatation term:
   term stays elastic (viscoplastic flow is isochoric); c (:func:`ludwik_section_factor`) makes the
   steady isochoric uniaxial flow stress Ludwik's k_s r^m;
 - channel members (between sub-particles of two grains): lattice neighbours (axial, face and body
-  diagonals) of different grains whose centre line lies within 60 degrees of the facet normal; each
+  diagonals) of different grains in the lattice direction best aligned with the facet normal (within
+  60 degrees); each
   carries A_f / n_f of its facet f: the same normal member (no tension, gap 2 h_f, k_n = E A / d),
   shear member (E_c A / (2 h)) and pressure force -(p - p_a) A n as a lumped channel. A facet no
   lattice pair crosses gets one member between the sub-particles of its two grains nearest to its
@@ -154,7 +155,13 @@ def build_units(mechanics, material, box, ms, n_sub: int):
     pairs[swap] = pairs[swap][:, ::-1]
     line = pos[pairs[:, 1]] - pos[pairs[:, 0]]
     cosang = np.einsum("ij,ij->i", line, nf) / np.linalg.norm(line, axis=1)
-    keep = cosang >= 0.5
+    # only the lattice direction best aligned with the facet normal (at most ~25 degrees off): YADE's
+    # members act along and across their centre line, so an oblique member's shear spring would resist
+    # the channel's opening (with all pairs within 60 degrees the 30-grain gs094 test was 1.8x stiffer
+    # than the lumped model from the first increment)
+    best = np.full(len(inner), -np.inf)
+    np.maximum.at(best, pair_ch, cosang)
+    keep = (cosang >= 0.5) & (cosang >= best[pair_ch] - 1e-9)
     pairs, pair_ch = pairs[keep], pair_ch[keep]
     # channels no lattice pair crosses: the nearest sub-particles of the two grains
     missing = np.setdiff1d(np.arange(len(inner)), pair_ch)
