@@ -259,6 +259,14 @@ def test_bonded_model_resolves_every_channel():
     assert np.all(grain[scene.pairs[:, 0]] != grain[scene.pairs[:, 1]])          # members cross grains
     assert np.all(grain[bonds[:, 0]] == grain[bonds[:, 1]])                      # bonds stay inside
     assert set(np.unique(grain)) == set(range(ms.tess.n_grains))                 # every grain has particles
+    # the members of a channel share one lattice direction, the one best aligned with the facet normal
+    # (an oblique member's shear spring would resist the channel's opening)
+    line = scene.pos[scene.pairs[:, 1]] - scene.pos[scene.pairs[:, 0]]
+    line /= np.linalg.norm(line, axis=1)[:, None]
+    for c in np.unique(pair_ch):
+        d = line[pair_ch == c]
+        assert np.allclose(d, d[0], atol=1e-9)
+    assert np.median(np.einsum("ij,ij->i", line, scene.normal)) > np.cos(np.radians(20))
     # member areas add up to the facet areas
     per = np.bincount(pair_ch, weights=scene.area, minlength=len(ms.channels.half_width))
     assert per == pytest.approx(ms.tess.facet_area[ms.channels.facet], rel=1e-12)
