@@ -268,6 +268,7 @@ class IncrementLoop:
         if self.solid is not None:
             self.solid.prepare(dt)      # the mechanics' half-widths at the end of this attempt, v* over it
         if self.flow is None:
+            mech.save()                 # a halving restores the start of the increment
             p_mech = self.mech_input(self.p_channel, self.torn)
             st = mech.advance(p_mech, self.torn, dt)
             self._check_quasi_static(st, 0, self.torn)

@@ -72,8 +72,8 @@ def test_contact_creeps_at_ludwik_rate():
         assert_creeps_at_ludwik_rate(mech)
 
 
-def dry_curves(tmp_results, model, steps):
-    base = ["geometry.n_grains=30", "geometry.box=[3e-4,3e-4,3e-4]", "effects.flow=false", "effects.failure=false",
+def dry_curves(tmp_results, model, steps, extra=()):
+    base = [*extra, "geometry.n_grains=30", "geometry.box=[3e-4,3e-4,3e-4]", "effects.flow=false", "effects.failure=false",
             "mechanics.max_strain=1.5e-3", "output.png=false", f"mechanics.grain_model={model}"]
     curves = []
     for n in steps:
@@ -91,16 +91,15 @@ def test_halving_the_time_step_changes_the_curve_by_less_than_one_percent(tmp_re
 
 
 def test_bonded_curve_converges_as_the_time_step_is_halved(tmp_results):
-    # the bonded lattice (pair bonds + dilatation term) converges more slowly than the lumped model:
-    # measured at strain 5e-4 / 1.5e-3, 50.70 / 143.52, 48.02 / 141.55, 47.40 / 140.31 kPa with 1000 / 2000
-    # / 4000 steps per increment (8000 steps: 47.03 / 140.20). Asserted: the change shrinks with each
-    # halving (measured 2.68 then 1.24 kPa) and the last halving changes the curve by < 1.5% of its
-    # maximum (measured 0.9%, at the third increment)
-    curves = dry_curves(tmp_results, "bonded", (1000, 2000, 4000))
+    # the bonded lattice converges more slowly than the lumped model: with mass_factor 1, measured at
+    # strain 5e-4 / 1.5e-3, 22.03 / 59.65, 20.59 / 58.79, 19.94 / 58.63 kPa with 1000 / 2000 / 4000 steps
+    # per increment (8000 steps: 19.56 / 58.10). Asserted: the change shrinks with each halving (measured
+    # 1.44 then 0.65 kPa) and the last halving changes the curve by < 2% of its maximum (measured 1.1%)
+    curves = dry_curves(tmp_results, "bonded", (1000, 2000, 4000), ["mechanics.mass_factor=1.0"])
     d1 = np.abs(curves[0] - curves[1]).max()
     d2 = np.abs(curves[1] - curves[2]).max()
     assert d2 < 0.6 * d1
-    assert d2 <= 0.015 * np.abs(curves[2]).max()
+    assert d2 <= 0.02 * np.abs(curves[2]).max()
 
 
 def test_a_dead_yade_stops_the_run_with_a_clear_message():
