@@ -138,8 +138,8 @@ class Scene:
         self.bond_kn, self.bond_area, self.bond_d = bond_k[:, 0].copy(), bond_k[:, 2].copy(), db
         # dilatation term: W = sum_i lambda' V_i theta_i^2 / 2 over the sub-particles, theta_i = sum_b c_ib e_b
         # over its axial bonds b (e_b the bond strain); forces along those bonds from the positions at the
-        # start of each step. Its stiffness on a sub-particle, lambda' V sum c^2 / l^2 per bond, adds to
-        # the mass scaling's sum
+        # start of each step. Its stiffness along a bond, lambda' (V_a c_a^2 + V_b c_b^2) / l^2, is bounded
+        # by lambda' (V_a c_a + V_b c_b) / l^2 (c <= 1), which adds to the mass scaling's sum
         self.dil_lam = 0.0 if dil_lam is None or dil is None or len(dil) == 0 else float(np.ravel(dil_lam)[0])
         if self.dil_lam != 0.0:
             self.dil_b = dil[:, 0].astype(int)
