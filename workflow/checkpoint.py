@@ -5,7 +5,7 @@ A checkpoint is taken after an accepted increment, every ``output.checkpoint_eve
 leaves either the old or the new checkpoint whole):
 - ``state.npz``: the increment loop (torn set, widths, channel and nodal pressures) with its
   accelerator (``IncrementLoop.checkpoint_state``), the mechanics' own numbers (YADE: its torn set and
-  clock; reference: q, Ludwik shifts, torn, clock), the scene's running figures and the history rows,
+  clock; reference: q, Ludwik shifts of the contacts and bonds, torn, clock), the scene's running figures and the history rows,
   the last increment result, and the validated case;
 - ``yade.bin``: YADE's scene (``Omega.save``: bodies, interactions with their laws' state, engines).
 Numbers go through ``np.savez`` as float64/int64/bool arrays: bit-exact, nothing is pickled.
@@ -82,20 +82,15 @@ def load_tree(path: Path) -> dict:
 
 # --- the mechanics' own state ---------------------------------------------------------------------
 def mechanics_state(mech, folder: Path) -> dict:
-    if mech.name in ("yade", "yade-bonded"):          # the same server: Omega.save of the scene
-        return mech.dump(folder / "yade.bin")
-    if mech.name == "reference":
-        return {"q": mech.q, "shift": mech.shift, "torn": mech.torn, "time": mech.time, "h0": mech.h0}
-    raise CaseError(f"output.checkpoint_every: the {mech.name} mechanics has no checkpoint, set it to 0")
+    """The mechanics' own checkpoint: the plain arrays its ``dump`` returns, and the file yade.bin of
+    ``folder`` for a solver with its own format (YADE's Omega.save; the static reference writes none)."""
+    if not hasattr(mech, "dump"):
+        raise CaseError(f"output.checkpoint_every: the {mech.name} mechanics has no checkpoint, set it to 0")
+    return mech.dump(folder / "yade.bin")
 
 
 def restore_mechanics(mech, folder: Path, d: dict) -> None:
-    if mech.name in ("yade", "yade-bonded"):
-        mech.load(folder / "yade.bin", d)
-    else:
-        mech.q, mech.shift = np.array(d["q"]), np.array(d["shift"])
-        mech.torn, mech.time = np.array(d["torn"], dtype=bool), float(d["time"])
-        mech.set_half_width(np.array(d["h0"], dtype=float))
+    mech.load(folder / "yade.bin", d)
 
 
 def result_to_dict(res) -> dict:

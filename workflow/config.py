@@ -254,10 +254,9 @@ def _check_consistency(case: Case) -> None:
     if not mat["C_eut"] > mat["C0"]:
         raise CaseError(f"material.C_eut = {mat['C_eut']!r}: must exceed C0 = {mat['C0']!r}")
     mech, cp = case["mechanics"], case["coupling"]
-    if mech["grain_model"] != "lumped" and (mech["solver"] == "reference" or cp["scheme"] == "monolithic"):
-        what = "mechanics.solver = 'reference'" if mech["solver"] == "reference" else "coupling.scheme = 'monolithic'"
-        raise CaseError(f"mechanics.grain_model = {mech['grain_model']!r}: {what} implements the lumped grain model "
-                        f"only, allowed value is 'lumped'")
+    if mech["grain_model"] != "lumped" and cp["scheme"] == "monolithic":
+        raise CaseError(f"mechanics.grain_model = {mech['grain_model']!r}: coupling.scheme = 'monolithic' implements "
+                        f"the lumped grain model only, allowed value is 'lumped'")
     if case["flow"]["closed_channels"] == "film" and not case["flow"]["h_closed_fraction"] > 0:
         raise CaseError(f"flow.h_closed_fraction = {case['flow']['h_closed_fraction']!r}: must be > 0 with "
                         f"flow.closed_channels = 'film' (the film's conductance), or use 'dry'")

@@ -46,7 +46,12 @@ def make_mechanics_solver(mechanics, material, box, ms, viscoplastic: bool) -> M
 
 
 def make_reference(mechanics, material, box, ms, viscoplastic: bool, scene=None):
-    """The in-process quasi-static lumped model (also the mechanics half of the monolithic scheme)."""
+    """The in-process quasi-static model of ``mechanics.grain_model`` (the lumped one is also the mechanics
+    half of the monolithic scheme; ``scene`` is the lumped scene, if already built)."""
+    if mechanics.grain_model == "bonded":
+        from .bonded import BondedReferenceMechanics
+        return BondedReferenceMechanics(mechanics, material, box, ms, shear_h_min(mechanics, ms), viscoplastic,
+                                        regularisation=mechanics.regularisation)
     from .reference import ReferenceMechanics
     return ReferenceMechanics(scene or build_scene(mechanics, box, ms), material, shear_h_min(mechanics, ms),
                               viscoplastic, regularisation=mechanics.regularisation)

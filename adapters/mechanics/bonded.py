@@ -44,6 +44,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .base import MechScene, MechState, supports, von_mises
+from .reference import ReferenceMechanics
 from .yade import YadeMechanics
 
 AXIAL = [(1, 0, 0), (0, 1, 0), (0, 0, 1)]
@@ -197,19 +198,19 @@ def build_units(mechanics, material, box, ms, n_sub: int):
     return scene, grain, pair_ch, bonds, bond_k, dil, lam_d
 
 
-class BondedYadeMechanics(YadeMechanics):
-    name = "yade-bonded"
+class BondedGrains:
+    """What the bonded model adds to a solver of its sub-particle scene (YADE's, or the static reference):
+    the scene from :func:`build_units`, channel values from member values, and per-grain figures from the
+    sub-particles. ``_build`` sets the scene up; the solver class it is mixed into solves it."""
 
-    def __init__(self, mechanics, material, box, ms, h_min, viscoplastic=True, *, dt_step, damping, mass_factor,
-                 dt_inc=None):
+    def _build(self, mechanics, material, box, ms):
+        """The sub-particle scene and the bonded terms (bonds, bond_k, dilatation, lambda')."""
         scene, self.unit_grain, self.pair_channel, self.bonds, bond_k, dil, lam_d = build_units(
             mechanics, material, box, ms, mechanics.sub_particles)
         self.channels_count = len(ms.channels.half_width)
         self.n_grains_ = ms.tess.n_grains
         self.nuclei = ms.tess.nuclei
-        super().__init__(scene, material, h_min, viscoplastic, dt_step=dt_step, damping=damping,
-                         mass_factor=mass_factor, extra=(self.bonds, bond_k, dil, np.array([lam_d])),
-                         dt_inc=dt_inc)
+        return scene, (self.bonds, bond_k, dil, np.array([lam_d]))
 
     def _per_channel(self, v, how="mean"):
         C = self.channels_count
@@ -220,9 +221,12 @@ class BondedYadeMechanics(YadeMechanics):
         s = np.bincount(self.pair_channel, weights=v, minlength=C)
         return s / np.bincount(self.pair_channel, minlength=C) if how == "mean" else s
 
+    def member_values(self, v: np.ndarray) -> np.ndarray:
+        """Per-channel values on the members: each member carries its channel's."""
+        return np.asarray(v)[self.pair_channel]
+
     def advance(self, p_rel, torn, dt, relax=True) -> MechState:
-        pc = self.pair_channel
-        st = super().advance(np.asarray(p_rel)[pc], np.asarray(torn)[pc], dt, relax)
+        st = super().advance(self.member_values(p_rel), self.member_values(torn), dt, relax)
         self.last_units = st
         return MechState(self._per_channel(st.width), self._per_channel(st.normal_force, "sum"),
                          self._per_channel(st.shear_force, "sum"), self._per_channel(st.overlap, "max"),
@@ -267,3 +271,25 @@ class BondedYadeMechanics(YadeMechanics):
         """Displacement of the nucleus under the best-fit rigid motion of the grain's sub-particles [m]."""
         Xc, xc, R = self._fit(st)
         return xc + np.einsum("nij,nj->ni", R, self.nuclei - Xc) - self.nuclei
+
+
+class BondedYadeMechanics(BondedGrains, YadeMechanics):
+    """The bonded model in YADE (yade_scripts/grains_server.py): damped, mass-scaled explicit dynamics."""
+    name = "yade-bonded"
+
+    def __init__(self, mechanics, material, box, ms, h_min, viscoplastic=True, *, dt_step, damping, mass_factor,
+                 dt_inc=None):
+        scene, extra = self._build(mechanics, material, box, ms)
+        YadeMechanics.__init__(self, scene, material, h_min, viscoplastic, dt_step=dt_step, damping=damping,
+                               mass_factor=mass_factor, extra=extra, dt_inc=dt_inc)
+
+
+class BondedReferenceMechanics(BondedGrains, ReferenceMechanics):
+    """The bonded model's exact static equilibrium per increment (adapters/mechanics/reference.py): the
+    same discrete model as the YADE bonded server, no dynamics."""
+    name = "reference-bonded"
+
+    def __init__(self, mechanics, material, box, ms, h_min, viscoplastic=True, *, regularisation):
+        scene, extra = self._build(mechanics, material, box, ms)
+        ReferenceMechanics.__init__(self, scene, material, h_min, viscoplastic, regularisation=regularisation,
+                                    bonds=extra)

@@ -24,6 +24,17 @@ Equilibrium = min Pi over the free degrees of freedom (supports: blocked transla
 imposed velocity, blocked rotations stay zero): Newton on the active contact set with an Armijo line
 search on Pi, sparse direct solves (SuperLU). After the increment, compressed contacts creep by
 Ludwik's law exactly as in the YADE server: d(delta_e)/dt = -d (k_n delta_e / (A k_lud))^(1/m).
+
+Bonded grain model (``bonds`` given; adapters/mechanics/bonded.py builds them): the bodies are the
+sub-particles (translations only, every rotation blocked), the channel terms above act between
+sub-particles of two grains, and Pi gains the grains' own elasticity, both terms linear:
+  pair bond b = (i, j), direction e_b, length l_b, stiffness k_b, Ludwik shift t_b [m]:
+                  g_b = (u_j - u_i) . e_b (its elongation),  tension T_b = k_b (g_b - t_b),
+                  energy k_b/2 (g_b - t_b)^2
+  dilatation      theta_i = sum_{axial bonds b of i} c_ib g_b / l_b,  energy lambda'/2 sum_i V_i theta_i^2
+(linearised: the YADE server evaluates the same terms at the current geometry, which differs by the
+square of the strain, ~1e-4 relative). After the increment the bonds creep as in the YADE server: the
+elastic elongation g_b - t_b relaxes by Ludwik's law as a bar of cross-section A_b (bond_k[:, 2]).
 """
 from __future__ import annotations
 
@@ -33,6 +44,13 @@ import scipy.sparse.linalg as spla
 
 from .base import MechanicsSolver, MechScene, MechState, NoEquilibrium
 from .ludwik import relaxed_overlap
+
+
+FACTORS_KEPT = 4    # LU factors the reference mechanics keeps (~66 MB each at 100 bonded grains, 5.5e6 non-zeros)
+
+
+LOW_RANK_MAX = 200  # largest rank of a change from the factorised Hessian solved by the low-rank update
+LOW_RANK_RTOL = 1e-9    # largest residual of a low-rank update's solution, relative to the right-hand side
 
 
 def cross_matrix(v: np.ndarray) -> np.ndarray:
@@ -57,9 +75,11 @@ class ReferenceMechanics(MechanicsSolver):
     name = "reference"
 
     def __init__(self, scene: MechScene, material, h_min: float, viscoplastic: bool = True, *,
-                 regularisation: float = 1e-6, max_newton: int = 200):
+                 regularisation: float = 1e-6, max_newton: int = 200, bonds=None):
         """``material``: the case's [material] settings; ``h_min`` the lower bound of h in the shear stiffness
-        [m]; ``regularisation`` eps of the drag term."""
+        [m]; ``regularisation`` eps of the drag term; ``bonds`` None (lumped grains) or the bonded model's
+        (bonds (B, 2), bond_k (B, 3): k_n [N/m], k_s (0), Ludwik cross-section [m2]; dilatation (D, 3): bond
+        index, c of its first and second body; lambda' [Pa]) of adapters/mechanics/bonded.py."""
         s = scene
         self.scene = s
         N, C = len(s.pos), len(s.pairs)
@@ -76,6 +96,8 @@ class ReferenceMechanics(MechanicsSolver):
         self.viscoplastic = viscoplastic
         self.eps = regularisation
         self.max_newton = max_newton
+        self._factors = {}                 # sparse LU factors by (torn, active) set (:meth:`factor`)
+        self._low_rank = None              # (base sets, columns of K_0^-1 U by term, K_0) of :meth:`solve`
         n6 = 6 * N
         # normal member: g = Bn q
         rows = np.repeat(np.arange(C), 6)
@@ -112,15 +134,75 @@ class ReferenceMechanics(MechanicsSolver):
         v = np.zeros((N, 6))
         v[:, :3] = np.where(s.blocked, s.vimp, 0.0)
         self.v_fixed = v.ravel()
+        self._bonded(bonds, s.pos, s.vol, n6)
         # regularisation weights: the diagonal of the stiffness with every channel intact and in contact
-        full = (self.Bn.T @ sp.diags(self.kn) @ self.Bn + self.Bs.T @ sp.diags(np.repeat(self.ks, 3)) @ self.Bs)
+        full = (self.Bn.T @ sp.diags(self.kn) @ self.Bn + self.Bs.T @ sp.diags(np.repeat(self.ks, 3)) @ self.Bs
+                + self.Kb)
         self.Kdiag = np.asarray(full.diagonal()).ravel()
+        if len(self.bonds):
+            # a sub-particle whose bonds lie in a plane or on a line has no stiffness across it from them:
+            # the drag weighs its three translations alike (their mean), so that it stays determined
+            K6 = self.Kdiag.reshape(-1, 6)
+            K6[:, :3] = K6[:, :3].mean(axis=1)[:, None]
         self.q = np.zeros(n6)
         self.shift = np.zeros(C)           # Ludwik relaxation shift s_c [m]
         self.torn = np.zeros(C, dtype=bool)
         self.time = 0.0
         self.saved = None
         self.last_regularisation = 0.0
+
+    def _bonded(self, bonds, pos, vol, n6):
+        """The bonded model's operators: Bb (B x 6N, the bond elongations), G (N x B, d theta / d g), Th = G Bb
+        (N x 6N, theta), their
+        stiffness Kb = Bb^T diag(k_b) Bb + Th^T diag(lambda' V) Th and the bond shifts t_b (zero)."""
+        if bonds is None:
+            self.bonds = np.zeros((0, 2), dtype=np.int64)
+            self.Kb = sp.csr_matrix((n6, n6))
+            self.bond_shift = np.zeros(0)
+            return
+        pairs, bond_k, dil, lam_d = bonds
+        self.bonds = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        bond_k = np.asarray(bond_k, float).reshape(-1, 3)
+        i, j = self.bonds[:, 0], self.bonds[:, 1]
+        dx = pos[j] - pos[i]
+        self.bond_l = np.linalg.norm(dx, axis=1)
+        self.bond_e = dx / self.bond_l[:, None]
+        self.bond_kn, self.bond_area = bond_k[:, 0].copy(), bond_k[:, 2].copy()
+        B = len(self.bonds)
+        rows = np.repeat(np.arange(B), 6)
+        cols = np.column_stack([6 * j[:, None] + np.arange(3), 6 * i[:, None] + np.arange(3)]).ravel()
+        self.Bb = sp.csr_matrix((np.column_stack([self.bond_e, -self.bond_e]).ravel(), (rows, cols)), shape=(B, n6))
+        dil = np.asarray(dil, float).reshape(-1, 3)
+        self.dil_lam = float(np.ravel(lam_d)[0])
+        db = dil[:, 0].astype(np.int64)
+        # theta = Th q: sum over the axial bonds of each body of c g_b / l_b (bonds sum at both ends)
+        rows = np.concatenate([i[db], j[db]])
+        vals = np.concatenate([dil[:, 1], dil[:, 2]]) / np.tile(self.bond_l[db], 2)
+        self.G = sp.csr_matrix((vals, (rows, np.tile(db, 2))), shape=(len(pos), B))      # d theta / d g
+        self.Th = (self.G @ self.Bb).tocsr()
+        self.dil_w = self.dil_lam * np.asarray(vol, float)
+        self.Kb = (self.Bb.T @ sp.diags(self.bond_kn) @ self.Bb + self.Th.T @ sp.diags(self.dil_w) @ self.Th).tocsr()
+        self.bond_shift = np.zeros(B)
+
+    def bond_tension(self, q: np.ndarray) -> np.ndarray:
+        """Tension of each pair bond and the dilatation term's along it, T_b [N] (force on the bond's
+        second body -T_b e_b): k_b (g_b - t_b) + lambda' (V_i theta_i c_ib + V_j theta_j c_jb) / l_b."""
+        if not len(self.bonds):
+            return np.zeros(0)
+        return self.bond_kn * (self.Bb @ q - self.bond_shift) + self.G.T @ (self.dil_w * (self.Th @ q))
+
+    def _bond_force(self, q: np.ndarray) -> np.ndarray:
+        """-dPi_bonds/dq [N]."""
+        if not len(self.bonds):
+            return np.zeros_like(q)
+        return -(self.Bb.T @ (self.bond_kn * (self.Bb @ q - self.bond_shift)) + self.Th.T @ (self.dil_w * (self.Th @ q)))
+
+    def _bond_energy(self, q: np.ndarray) -> float:
+        if not len(self.bonds):
+            return 0.0
+        g = self.Bb @ q - self.bond_shift
+        th = self.Th @ q
+        return 0.5 * float((self.bond_kn * g * g).sum()) + 0.5 * float((self.dil_w * th * th).sum())
 
     # ---- the operators the monolithic scheme is composed of (adapters/coupling/monolithic.py) ---------
     # gap, raw_width, width, pressure_load, stiffness, internal_force, regularisation_force, prescribed,
@@ -165,14 +247,14 @@ class ReferenceMechanics(MechanicsSolver):
         """Hessian of Pi for a given torn and active-contact set (with the regularisation)."""
         ks = np.where(torn, 0.0, self.ks)
         K = (self.Bn.T @ sp.diags(np.where(active, self.kn, 0.0)) @ self.Bn
-             + self.Bs.T @ sp.diags(np.repeat(ks, 3)) @ self.Bs + sp.diags(self.eps * self.Kdiag))
+             + self.Bs.T @ sp.diags(np.repeat(ks, 3)) @ self.Bs + sp.diags(self.eps * self.Kdiag) + self.Kb)
         return K.tocsr()
 
     def internal_force(self, q: np.ndarray, torn: np.ndarray) -> np.ndarray:
         """-dPi_elastic/dq: contact and shear forces on every degree of freedom [N, N m]."""
         fn = self.kn * np.maximum(0.0, -self.gap(q))
         ks = np.where(torn, 0.0, self.ks)
-        return self.Bn.T @ fn - self.Bs.T @ (np.repeat(ks, 3) * (self.Bs @ q))
+        return self.Bn.T @ fn - self.Bs.T @ (np.repeat(ks, 3) * (self.Bs @ q)) + self._bond_force(q)
 
     def regularisation_force(self, q, q_start):
         return -self.eps * self.Kdiag * (q - q_start)
@@ -182,28 +264,38 @@ class ReferenceMechanics(MechanicsSolver):
         ks = np.where(torn, 0.0, self.ks)
         sv = (self.Bs @ q).reshape(-1, 3)
         return (0.5 * float((self.kn * g * g).sum()) + 0.5 * float((ks * (sv * sv).sum(axis=1)).sum())
-                + 0.5 * self.eps * float((self.Kdiag * (q - q_start) ** 2).sum()) - float(f_ext @ q))
+                + 0.5 * self.eps * float((self.Kdiag * (q - q_start) ** 2).sum()) - float(f_ext @ q)
+                + self._bond_energy(q))
 
     # ---- the mechanics interface -------------------------------------------------------------------
+    def member_values(self, v: np.ndarray) -> np.ndarray:
+        """Per-channel values (pressures, torn flags) on the scene's members: the channels themselves
+        (the bonded model maps them onto the members that resolve each channel)."""
+        return v
+
     def advance(self, p_rel, torn, dt, relax=True) -> MechState:
         torn = self.torn | np.asarray(torn, bool)
         q_start = self.q.copy()
         t_end = self.time + dt
         f_ext = self.pressure_load(q_start) @ np.asarray(p_rel, float)
-        q = self.equilibrium(f_ext, q_start, t_end, torn)
+        q = self.equilibrium(f_ext, q_start, t_end, torn, base_torn=self.torn)
         return self.accept(q, q_start, t_end, torn, np.asarray(p_rel, float), dt if relax else 0.0)
 
-    def equilibrium(self, f_ext, q_start, t_end, torn) -> np.ndarray:
-        """Minimise Pi over the free degrees of freedom: Newton on the active set + Armijo line search."""
+    def equilibrium(self, f_ext, q_start, t_end, torn, base_torn=None) -> np.ndarray:
+        """Minimise Pi over the free degrees of freedom: Newton on the active set + Armijo line search.
+        ``base_torn``: the torn set of the start state (default ``torn``), whose Hessian with the start
+        state's active set the Newton steps update (:meth:`solve`)."""
         q = q_start.copy()
         q[self.fixed] = self.prescribed(t_end)[self.fixed]
         free = self.free
+        if not free.any():
+            return q                                  # every degree of freedom imposed
+        base = (torn if base_torn is None else base_torn, self.gap(q_start) < 0)   # the start state's sets
         for _ in range(self.max_newton):
             active = self.gap(q) < 0
-            K = self.stiffness(torn, active)
             grad = -(self.internal_force(q, torn) + f_ext + self.regularisation_force(q, q_start))
             step = np.zeros_like(q)
-            step[free] = spla.spsolve(K[free][:, free].tocsc(), -grad[free])
+            step[free] = self.solve(torn, active, base, -grad[free])
             pi0 = self.energy(q, q_start, f_ext, torn)
             slope = float(grad[free] @ step[free])
             alpha = 1.0
@@ -218,6 +310,78 @@ class ReferenceMechanics(MechanicsSolver):
                 return q
         raise NoEquilibrium(f"reference mechanics: no equilibrium in {self.max_newton} Newton steps")
 
+    def solve(self, torn, active, base, rhs) -> np.ndarray:
+        """The Newton step: K x = rhs on the free block of the Hessian K for the torn and active-contact
+        sets. Factorising K (:meth:`factor`) costs 0.6-0.9 s at 100 bonded grains (7448 free degrees of
+        freedom), a solve with the factors 6 ms. The sets differ from the ``base`` ones (the start state's
+        of the increment, the same for all its coupling iterations and halvings) by a few contacts that
+        closed or opened and channels torn since: K = K_0 + U D U^T, U the columns B_n,c^T of those
+        contacts (D = +-k_n) and the three rows of B_s,c^T of those channels (D = -k_s), so the step is
+        solved with the factors of K_0 (Sherman-Morrison-Woodbury):
+            x = y - Z (D^-1 + U^T Z)^-1 U^T y,   y = K_0^-1 rhs,   Z = K_0^-1 U
+        (the columns of Z kept per contact and channel while the base stays), for rank(U) <=
+        ``LOW_RANK_MAX`` and a residual |K x - rhs| <= ``LOW_RANK_RTOL`` |rhs|; else K is factorised. What a
+        step gives depends on (torn, active, base) only, never on what was factorised or kept before, so a
+        resumed run repeats an uninterrupted one bit for bit."""
+        contacts = np.flatnonzero(active != base[1])
+        tears = np.flatnonzero(torn & ~base[0])
+        if np.any(base[0] & ~torn):
+            raise ValueError("reference mechanics: the torn set of an increment includes its start's")
+        rank = len(contacts) + 3 * len(tears)
+        if rank == 0 or rank > LOW_RANK_MAX:
+            return self.factor(torn, active).solve(rhs)
+        bkey = (base[0].tobytes(), base[1].tobytes())
+        if self._low_rank is None or self._low_rank[0] != bkey:
+            # the columns of Z of this base, and its free block (the residual's K_0 x)
+            self._low_rank = (bkey, {}, self.free_block(*base))
+        _, cols, K0 = self._low_rank
+        lu = self.factor(*base)
+        free = self.free
+        terms = [("n", c) for c in contacts] + [("s", c, k) for c in tears for k in range(3)]
+        for t in terms:
+            if t not in cols:          # one column per solve: the same digits whatever was kept before
+                cols[t] = lu.solve(self._term_row(t)[free])
+        U = sp.vstack([self.Bn[contacts], self.Bs[np.repeat(3 * tears, 3) + np.tile(np.arange(3), len(tears))]])
+        U = U.tocsc()[:, free].T.tocsr()                     # (free, rank), sparse
+        Z = np.column_stack([cols[t] for t in terms])
+        d = np.concatenate([np.where(active[contacts], self.kn[contacts], -self.kn[contacts]),
+                            -np.repeat(self.ks[tears], 3)])
+        y = lu.solve(rhs)
+        x = y - Z @ np.linalg.solve(np.diag(1.0 / d) + (U.T @ Z), U.T @ y)
+        # the update loses digits where K_0 is much softer than K (a grain that only the drag holds
+        # without the contacts that closed): checked by its residual, K x = K_0 x + U D U^T x, else K is
+        # factorised
+        if np.linalg.norm(K0 @ x + U @ (d * (U.T @ x)) - rhs) <= LOW_RANK_RTOL * np.linalg.norm(rhs):
+            return x
+        return self.factor(torn, active).solve(rhs)
+
+    def _term_row(self, term) -> np.ndarray:
+        """The dense row of B_n (("n", c)) or B_s (("s", c, k)) of a Hessian term."""
+        if term[0] == "n":
+            return self.Bn.getrow(term[1]).toarray().ravel()
+        return self.Bs.getrow(3 * term[1] + term[2]).toarray().ravel()
+
+    def free_block(self, torn, active) -> sp.csr_matrix:
+        """The free block of the Hessian for the torn and active sets."""
+        free = self.free
+        return self.stiffness(torn, active)[free][:, free].tocsr()
+
+    def factor(self, torn, active):
+        """Sparse LU factors of the free block of the Hessian for the torn and active-contact sets (SuperLU,
+        minimum degree ordering of K + K^T, symmetric mode: 0.59 s against 1.04 s with the default column
+        ordering, and 5.5e6 against 8.4e6 non-zeros, at 100 bonded grains). The last ``FACTORS_KEPT`` are
+        kept, keyed by the two sets (dropped when the half-widths change the shear stiffnesses): the
+        coupling iterations and halvings of an increment start from the same state."""
+        key = (torn.tobytes(), active.tobytes())
+        lu = self._factors.pop(key, None)
+        if lu is None:
+            K = self.free_block(torn, active).tocsc()
+            lu = spla.splu(K, permc_spec="MMD_AT_PLUS_A", options={"SymmetricMode": True})
+        self._factors[key] = lu                       # most recently used last
+        while len(self._factors) > FACTORS_KEPT:
+            self._factors.pop(next(iter(self._factors)))
+        return lu
+
     def accept(self, q, q_start, t_end, torn, p_rel, relax_dt) -> MechState:
         """Take q as the state at t_end, creep the contacts over relax_dt and describe the state."""
         st = self.observe(q, q_start, torn, p_rel)
@@ -225,6 +389,7 @@ class ReferenceMechanics(MechanicsSolver):
         st.time = t_end
         if relax_dt > 0 and self.viscoplastic:
             self.relax(st.normal_force, relax_dt)
+            self.relax_bonds(q, relax_dt)
         return st
 
     def observe(self, q, q_start, torn, p_rel) -> MechState:
@@ -238,7 +403,10 @@ class ReferenceMechanics(MechanicsSolver):
         total = f_int + self.pressure_load(q_start) @ p_rel
         scale = max(float(np.abs(f_int).max()), float(np.abs(total).max()), 1e-300)
         self.last_regularisation = float(np.abs(f_reg).max()) / scale
-        elastic = 0.5 * float((fn * fn / self.kn).sum()) + 0.5 * float((ks * (sv * sv).sum(axis=1)).sum())
+        elastic = (0.5 * float((fn * fn / self.kn).sum()) + 0.5 * float((ks * (sv * sv).sum(axis=1)).sum())
+                   + self._bond_energy(q))
+        # the bonds' forces on their second body (the sub-particle stresses of the bonded model)
+        self.last_bond_forces = -self.bond_tension(q)[:, None] * self.bond_e if len(self.bonds) else np.zeros((0, 3))
         u = q.reshape(-1, 6)[:, :3]
         rot = rotation_matrix(q.reshape(-1, 6)[:, 3:])
         return MechState(rotation=rot, width=self.width(q), normal_force=fn, shear_force=np.linalg.norm(shear_b, axis=1),
@@ -253,27 +421,57 @@ class ReferenceMechanics(MechanicsSolver):
         self.shift[on] += de - relaxed_overlap(de, self.d[on], self.kn[on], self.scene.area[on], self.k_lud,
                                                self.m_lud, dt)
 
+    def relax_bonds(self, q, dt):
+        """Ludwik (n = 0) creep of the pair bonds, in tension or compression, exact for a fixed elongation
+        (as the YADE server): the elastic elongation g_b - t_b relaxes, t_b takes up the rest."""
+        if not len(self.bonds):
+            return
+        g = self.Bb @ q
+        de = g - self.bond_shift
+        on = de != 0
+        a_new = relaxed_overlap(np.abs(de[on]), self.bond_l[on], self.bond_kn[on], self.bond_area[on], self.k_lud,
+                                self.m_lud, dt)
+        self.bond_shift[on] = g[on] - np.sign(de[on]) * a_new
+
     def set_half_width(self, h0):
         h0 = np.asarray(h0, float)
         if h0.shape != self.h0.shape or not np.all(np.isfinite(h0)) or np.any(h0 < 0):
             raise ValueError(f"reference mechanics: {self.C} finite half-widths >= 0 expected")
         self.h0 = h0.copy()
-        self.ks = self.E_c * self.scene.area / (2 * np.maximum(h0, self.h_min))
+        ks = self.E_c * self.scene.area / (2 * np.maximum(h0, self.h_min))
+        if not np.array_equal(ks, getattr(self, "ks", None)):
+            self._factors, self._low_rank = {}, None      # the Hessian changes with the shear stiffnesses
+        self.ks = ks
 
     def save(self):
-        self.saved = (self.q.copy(), self.shift.copy(), self.torn.copy(), self.time, self.h0.copy())
+        self.saved = (self.q.copy(), self.shift.copy(), self.torn.copy(), self.time, self.h0.copy(),
+                      self.bond_shift.copy())
 
     def restore(self):
-        q, shift, torn, t, h0 = self.saved
+        q, shift, torn, t, h0, bond_shift = self.saved
         self.q, self.shift, self.torn, self.time = q.copy(), shift.copy(), torn.copy(), t
+        self.bond_shift = bond_shift.copy()
         self.set_half_width(h0)
+
+    def dump(self, path) -> dict:
+        """Checkpoint: the state as plain arrays (``path``, the file a solver with its own format would
+        write, is not used)."""
+        return {"q": self.q, "shift": self.shift, "torn": self.torn, "time": self.time, "h0": self.h0,
+                "bond_shift": self.bond_shift}
+
+    def load(self, path, d: dict) -> None:
+        """Back to a checkpoint made by :meth:`dump`."""
+        self.q, self.shift = np.array(d["q"], float), np.array(d["shift"], float)
+        self.torn, self.time = np.array(d["torn"], dtype=bool), float(d["time"])
+        self.bond_shift = np.array(d.get("bond_shift", np.zeros(0)), float)
+        self.set_half_width(np.array(d["h0"], dtype=float))
 
     def close(self):
         pass
 
 
 def mechanism_ratio(ref: ReferenceMechanics, torn: np.ndarray, p_rel: np.ndarray, t_end: float) -> float:
-    """Whether the lumped grains hold a static equilibrium with the channels ``torn`` carrying the relative
+    """Whether the grains hold a static equilibrium with the channels ``torn`` carrying the relative
     pressures ``p_rel`` [Pa] at time t_end [s] (supports at v t_end): the elastic equilibrium from the
     unloaded configuration (no creep), measured by the largest force of the mechanism regularisation over
     the largest contact or load force [-]; inf where Newton finds none.
@@ -283,12 +481,12 @@ def mechanism_ratio(ref: ReferenceMechanics, torn: np.ndarray, p_rel: np.ndarray
     that without it there is no static equilibrium. ``ref`` is a fresh reference mechanics (its state is
     left at that equilibrium)."""
     q0 = np.zeros_like(ref.q)
-    f_ext = ref.pressure_load(q0) @ np.asarray(p_rel, float)
-    torn = np.asarray(torn, bool)
+    f_ext = ref.pressure_load(q0) @ ref.member_values(np.asarray(p_rel, float))
+    torn = ref.member_values(np.asarray(torn, bool))
     try:
         q = ref.equilibrium(f_ext, q0, t_end, torn)
     except NoEquilibrium:
         return float("inf")
-    ref.observe(q, q0, torn, np.asarray(p_rel, float))
+    ref.observe(q, q0, torn, ref.member_values(np.asarray(p_rel, float)))
     return float(ref.last_regularisation)
 

@@ -75,10 +75,13 @@ def test_kill9_at_increment_3_then_resume_gives_a_bit_identical_history(tmp_path
     assert not (final(tmp_path) / "checkpoint").exists()    # an ok run has nothing left to resume
 
 
-def test_a_bonded_run_killed_at_increment_3_resumes_to_a_bit_identical_history(tmp_path):
+@pytest.mark.parametrize("solver, victim", [("yade", "yade"), ("reference", "freefem")])
+def test_a_bonded_run_killed_at_increment_3_resumes_to_a_bit_identical_history(tmp_path, solver, victim):
     # the bonded grain model checkpoints through the same YADE server (Omega.save of its sub-particles,
-    # bonds and members; the dilatation term is rebuilt by the fresh process's set-up)
-    bonded = ["mechanics.grain_model=\"bonded\"", "mechanics.sub_particles=8"]
+    # bonds and members; the dilatation term is rebuilt by the fresh process's set-up); its static
+    # reference keeps q and the Ludwik shifts of contacts and bonds, and its Newton steps do not depend
+    # on the factors it kept before (adapters/mechanics/reference.py, solve)
+    bonded = ["mechanics.grain_model=\"bonded\"", "mechanics.sub_particles=8", f"mechanics.solver={solver}"]
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
     r = run(tmp_path / "a", bonded)
@@ -86,7 +89,7 @@ def test_a_bonded_run_killed_at_increment_3_resumes_to_a_bit_identical_history(t
     p = start(tmp_path / "b", bonded)
     try:
         wait_increments(tmp_path / "b", p, 3)
-        os.kill(solver_pid(p.pid, "yade"), signal.SIGKILL)
+        os.kill(solver_pid(p.pid, victim), signal.SIGKILL)
         p.communicate(timeout=60)
     finally:
         p.kill()

@@ -13,7 +13,8 @@ from workflow.run import run_case
 
 from ..faults.helpers import listening_sockets
 from ..loops import mechanics
-from ..scenes import E, KS, MAT, M, assert_creeps_at_ludwik_rate, two_grains
+from ..scenes import (E, KS, MAT, M, assert_creeps_at_ludwik_rate, bonded_block_scene, bulk_strain_stress,
+                      static_block, two_grains)
 
 pytestmark = pytest.mark.yade
 
@@ -90,16 +91,30 @@ def test_halving_the_time_step_changes_the_curve_by_less_than_one_percent(tmp_re
     assert np.abs(curves[0] - curves[1]).max() <= 0.01 * np.abs(curves[1]).max()
 
 
-def test_bonded_curve_converges_as_the_time_step_is_halved(tmp_results):
+def test_bonded_curve_converges_to_the_static_answer_as_the_time_step_is_halved(tmp_results):
     # the bonded lattice converges more slowly than the lumped model: with mass_factor 1, measured at
     # strain 5e-4 / 1.5e-3, 22.03 / 59.65, 20.59 / 58.79, 19.94 / 58.63 kPa with 1000 / 2000 / 4000 steps
-    # per increment (8000 steps: 19.56 / 58.10). Asserted: the change shrinks with each halving (measured
-    # 1.44 then 0.65 kPa) and the last halving changes the curve by < 2% of its maximum (measured 1.1%)
+    # per increment (8000 steps: 19.56 / 58.10), towards the static equilibrium of the same model
+    # (mechanics.solver = reference: 19.50 / 58.03 kPa). Asserted: the change shrinks with each halving
+    # (measured 1.44 then 0.65 kPa), the last halving changes the curve by < 2% of its maximum (1.1%), the
+    # error against the static answer shrinks at every strain, and at 4000 steps it is < 3% at every
+    # strain (measured +2.3 / +1.2 / +1.0%: the first increment starts from rest)
     curves = dry_curves(tmp_results, "bonded", (1000, 2000, 4000), ["mechanics.mass_factor=1.0"])
     d1 = np.abs(curves[0] - curves[1]).max()
     d2 = np.abs(curves[1] - curves[2]).max()
     assert d2 < 0.6 * d1
     assert d2 <= 0.02 * np.abs(curves[2]).max()
+    static = run_case(load_case("gs094", ["geometry.n_grains=30", "geometry.box=[3e-4,3e-4,3e-4]", "effects.flow=false",
+                                          "effects.failure=false", "mechanics.max_strain=1.5e-3", "output.png=false",
+                                          "mechanics.grain_model=bonded", "mechanics.solver=reference",
+                                          "output.directory=\"static\""]))
+    assert static["solvers_started"] == ["mechanics:reference"]
+    import h5py
+    with h5py.File(tmp_results / "static" / "gs094" / "history.h5") as f:
+        exact = f["stress"][:]
+    err = [np.abs(c / exact - 1) for c in curves]
+    assert np.all(err[1] < err[0]) and np.all(err[2] < err[1])
+    assert err[2].max() < 0.03
 
 
 def test_a_dead_yade_stops_the_run_with_a_clear_message():
@@ -116,60 +131,11 @@ def test_bonded_suction_gives_stress_minus_p(tmp_results):
 
 
 def bonded_block(load, rate=1e-3, viscoplastic=False, n=6, s=2.5e-5):
-    """A block of n^3 sub-particles bonded as inside one grain (adapters.mechanics.bonded.grain_lattice),
-    supports at the outer sub-particle centres. ``load``:
-    - ("tension", ax, sign): rollers on the three low faces, the high face ax pulled (+1) or pushed (-1);
-    - ("pure", ax, other): as tension, and the high face ``other`` pushed at the same rate (pure shear);
-    - ("affine", H): every sub-particle moves with the velocity rate (H X) (a homogeneous strain rate
-      rate sym(H), imposed).
-    Returns the solver, its scene, the lattice indices and the bonds."""
-    from adapters.mechanics.bonded import grain_lattice
+    """YADE on :func:`tests.scenes.bonded_block_scene`: the solver, its scene, the lattice indices, the bonds."""
     from adapters.mechanics.yade import YadeMechanics
-    idx = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
-    pos = (idx + 0.5) * s
-    bonds, bond_k, dil, lam = grain_lattice(idx, np.zeros(len(idx), int), s, E, MAT.nu, MAT.m)
-    L = n * s
-    blocked = np.zeros((len(pos), 3), bool)
-    vimp = np.zeros((len(pos), 3))
-    on_face = np.zeros((len(pos), 6), bool)
-    if load[0] == "affine":
-        blocked[:] = True
-        vimp[:] = rate * (pos - pos[0]) @ np.asarray(load[1], float).T
-    else:
-        for k in range(3):
-            blocked[idx[:, k] == 0, k] = True
-        pulled = [(load[1], load[2])] if load[0] == "tension" else [(load[1], 1.0), (load[2], -1.0)]
-        for ax, sign in pulled:
-            top = idx[:, ax] == n - 1
-            blocked[top, ax] = True
-            vimp[top, ax] = sign * rate * (L - s)      # supports at the outer sub-particle centres
-            on_face[top, 2 * ax + 1] = True
-    scene = MechScene(pos=pos, vol=np.full(len(pos), s ** 3), pairs=np.zeros((0, 2), int), area=np.zeros(0),
-                      normal=np.zeros((0, 3)), centroid=np.zeros((0, 3)), h0=np.zeros(0), blocked=blocked,
-                      blocked_rot=np.ones((len(pos), 3), bool), vimp=vimp, on_face=on_face,
-                      box=np.array([L, L, L]), pulled_face=2 * load[1] + 1 if load[0] != "affine" else 1)
-    mech = YadeMechanics(scene, MAT, 1e-7, viscoplastic, dt_step=1e-4, damping=0.7, mass_factor=4.0,
-                         extra=(bonds, bond_k, dil, np.array([lam])))
-    return mech, scene, idx, bonds
-
-
-def bulk_strain_stress(mech, st, idx, bonds, n, s=2.5e-5):
-    """(strain, stress [Pa]) inside the block: the least-squares displacement gradient over the
-    sub-particles at least one layer inside, and the Love-Weber stress (1 / (M s^3)) sum_i sum_{b at i}
-    -F_b (x) l_b / 2 of the M at least two layers inside (F_b the bond's force on its second body,
-    dilatation term included; l_b = x_2 - x_1): their bonds reach no surface sub-particle, whose
-    dilatation acts through its one axial bond per axis)."""
-    x, X = st.positions, mech.scene.pos
-    fit = np.all((idx >= 1) & (idx <= n - 2), axis=1)
-    inner = np.all((idx >= 2) & (idx <= n - 3), axis=1)
-    A = np.column_stack([np.ones(fit.sum()), X[fit]])
-    H = np.linalg.lstsq(A, (x - X)[fit], rcond=None)[0][1:].T
-    lb = x[bonds[:, 1]] - x[bonds[:, 0]]
-    S = np.zeros((3, 3))
-    for end in (0, 1):
-        sel = inner[bonds[:, end]]
-        S += 0.5 * np.einsum("bi,bj->ij", -mech.last_bond_forces[sel], lb[sel])
-    return 0.5 * (H + H.T), S / (inner.sum() * s ** 3)
+    scene, idx, extra = bonded_block_scene(load, rate, n, s)
+    mech = YadeMechanics(scene, MAT, 1e-7, viscoplastic, dt_step=1e-4, damping=0.7, mass_factor=4.0, extra=extra)
+    return mech, scene, idx, extra[0]
 
 
 def run_block(load, n=6, increments=4, **kw):
@@ -211,13 +177,19 @@ def test_bonded_block_in_uniaxial_stress_has_E_and_nu(ax, sign):
     # quite uniaxial (the supports' layers, one cell away: lateral stress 1.8% of the axial); measured
     # E 1.004 E, nu 0.284. The block as a whole (reaction over the face area n^2 s^2, the strain of the
     # supports) is 5.9% softer: the bonds its surface sub-particles lack (docs/deformation.md)
+    # Against the static equilibrium of the same block (tests/verification/test_bonded_reference.py: inside
+    # 1.017 E, nu 0.2845, whole 0.9396 E): the whole block within 1% (measured 0.15%), the inside's E within
+    # 2% (1.3%: the inside is a least-squares fit over 64 sub-particles of a state still ringing slightly)
     eps, S, st, scene = run_block(("tension", ax, sign))
     lat = [k for k in range(3) if k != ax]
     assert S[ax, ax] / eps[ax, ax] == pytest.approx(E, rel=0.05)
     for k in lat:
         assert -eps[k, k] / eps[ax, ax] == pytest.approx(MAT.nu, abs=0.03)
     strain = sign * 1e-3 * st.time
-    assert st.stress(scene, 2 * ax + 1) / strain == pytest.approx(0.941 * E, rel=0.01)
+    eps_s, S_s, st_s, scene_s, _ = static_block(("tension", ax, sign))
+    assert st.stress(scene, 2 * ax + 1) == pytest.approx(st_s.stress(scene_s, 2 * ax + 1), rel=0.01)
+    assert st.stress(scene, 2 * ax + 1) / strain == pytest.approx(0.9396 * E, rel=0.01)
+    assert S[ax, ax] / eps[ax, ax] == pytest.approx(S_s[ax, ax] / eps_s[ax, ax], rel=0.02)
 
 
 @pytest.mark.parametrize("plane", [(0, 1), (1, 2), (2, 0)], ids=["xy", "yz", "zx"])
@@ -237,13 +209,16 @@ def test_bonded_grain_flows_at_ludwiks_stress():
     # becomes isochoric only slowly (lateral contraction ratio 0.30 -> 0.36 -> 0.42 at strain 2e-3, 4e-3,
     # 8e-3) and the stress approaches the flow stress from below: measured 0.899 / 0.941 / 0.949 of it at
     # those strains. Tolerance 7% at strain 4e-3 (80 increments of 0.05 s; the relaxation at the end of
-    # each increment adds about E epsdot dt / 2 = 2.4%)
+    # each increment adds about E epsdot dt / 2 = 2.4%). The static equilibrium of the same block and
+    # creep steps gives 0.938 of it: YADE within 1.5% of that (measured 0.3%)
     rate = 1e-3
     mech, scene, *_ = bonded_block(("tension", 0, 1.0), rate, viscoplastic=True)
     with mech:
         for _ in range(80):
             st = mech.advance(np.zeros(0), np.zeros(0, bool), 0.05)
     assert st.stress(scene, 1) == pytest.approx(KS * rate ** M, rel=0.07)
+    *_, st_s, scene_s, _ = static_block(("tension", 0, 1.0), rate, viscoplastic=True, increments=80)
+    assert st.stress(scene, 1) == pytest.approx(st_s.stress(scene_s, 1), rel=0.015)
 
 
 def test_bonded_model_resolves_every_channel():

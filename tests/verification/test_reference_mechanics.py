@@ -137,14 +137,6 @@ def test_suction_scene_gives_minus_p_and_starts_no_solver_process(tmp_results):
     assert s["stress_xx_Pa"] == pytest.approx(-s["imposed_pressure_Pa"], rel=0.02)
 
 
-def test_reference_mechanics_refuses_the_bonded_model():
-    from workflow.config import CaseError
-    with pytest.raises(CaseError, match="grain_model = 'bonded'.*lumped"):
-        build_case({"mechanics": {"solver": "reference", "grain_model": "bonded"}})
-    with pytest.raises(CaseError, match="monolithic"):
-        build_case({"coupling": {"scheme": "monolithic"}, "mechanics": {"grain_model": "bonded"}})
-
-
 def test_make_reference_reads_the_case(tiny):
     case, ms, _ = tiny
     mech = reference(case, ms)

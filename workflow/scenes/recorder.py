@@ -184,7 +184,6 @@ class TensileRecorder:
             "end": fracture.status,
             "tears_in_unstable_increment": fracture.unstable,
             "static_mechanism_ratio": fracture.static_ratio,
-            "dem_steps_per_increment": mech_cfg["steps_per_increment"],
             "halvings": int(sum(r["halvings"] for r in rows)),
             "halvings_by_reason": {why: int(sum(r.get(f"halvings_{why}", 0) for r in rows)) for why in REASONS},
             "unconverged_increments": int(sum(1 for r in rows if not r["verified"])),
@@ -202,6 +201,7 @@ class TensileRecorder:
             # every mechanics advance of the run (coupling iterations and halvings included), and the
             # accepted increments' end states
             summary["stepping"] = mech_cfg["stepping"]
+            summary["dem_steps_per_increment"] = mech_cfg["steps_per_increment"]
             summary["dem_steps_per_advance_mean"] = self.mech.dem_steps_taken / self.mech.dem_advances
             summary["dem_steps_accepted_max"] = int(max(r["dem_steps"] for r in rows))
             summary["unbalanced_force_max"] = float(max(r["unbalanced"] for r in rows))
