@@ -8,6 +8,7 @@
 #   make fig4                                     Fig. 4: K Ss^2 against gs with Carman-Kozeny
 #   make fig8                                     Fig. 8: sigma_max against gs (coupled runs, minutes)
 #   make compare CASE=gs094                       partitioned against the monolithic reference -> results/<CASE>/compare/
+#   make compare CASE=gs094 AGAINST="k=v ..."     the case against itself with those overrides (the reference)
 #   make cooling CASE=gs094_cooling               a tensile test while cooling against its isothermal twin -> results/<CASE>/cooling/
 #   make accuracy CASE=gs094 [SET=...] [KNOBS="key ..."] [WORKERS=n]
 #                                                 each knob of accuracy.knobs alone, errors and Pareto figures -> results/<CASE>/accuracy/
@@ -71,7 +72,7 @@ fig4 fig8: setup
 	$(PY) -m workflow sweep $@ $(if $(strip $(OVER)),--over $(OVER)) $(if $(SWEEP_SET),--set $(SWEEP_SET))
 
 compare: setup
-	$(PY) -m workflow compare $(CASE) $(if $(SET_P),--set $(SET_P))
+	$(PY) -m workflow compare $(CASE) $(if $(SET_P),--set $(SET_P)) $(if $(AGAINST),--against $(AGAINST))
 
 cooling: setup
 	$(PY) -m workflow cooling $(CASE) $(if $(SET_P),--set $(SET_P))

@@ -34,9 +34,12 @@ def main(argv: list[str] | None = None) -> int:
     sw.add_argument("case")
     sw.add_argument("--over", nargs="*", default=[], metavar="KEY=V1,V2", help="swept keys (with the case's [sweep] over)")
     sw.add_argument("--set", dest="overrides", nargs="*", default=[])
-    cmp_ = sub.add_parser("compare", help="run a coupled case partitioned and monolithic -> results/<CASE>/compare/")
-    cmp_.add_argument("case")
+    cmp_ = sub.add_parser("compare", help="run a coupled case partitioned and monolithic (or against itself with "
+                                          "--against overrides) -> results/<CASE>/compare/; --runs A B: two finished runs")
+    cmp_.add_argument("case", nargs="?", default="")
     cmp_.add_argument("--set", dest="overrides", nargs="*", default=[])
+    cmp_.add_argument("--against", nargs="*", default=[], metavar="KEY=V", help="the reference: the case with these overrides")
+    cmp_.add_argument("--runs", nargs=2, default=[], metavar="DIR", help="compare two finished run folders (the second the reference)")
     coo = sub.add_parser("cooling", help="run a tensile case while cooling and its isothermal twin -> "
                                          "results/<CASE>/cooling/ (the two terms of the pressure drop)")
     coo.add_argument("case")
@@ -55,7 +58,9 @@ def main(argv: list[str] | None = None) -> int:
         return sweep(args.case, " ".join(args.over), args.overrides)
     if args.cmd == "compare":
         from .compare import main as compare
-        return compare(args.case, split_overrides(args.overrides))
+        if not args.case and not args.runs:
+            ap.error("compare: give a case, or --runs A B")
+        return compare(args.case, split_overrides(args.overrides), split_overrides(args.against), args.runs)
     if args.cmd == "cooling":
         from .cooling import main as cooling
         return cooling(args.case, split_overrides(args.overrides))

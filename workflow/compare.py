@@ -1,4 +1,6 @@
-"""``make compare CASE=gs094``: the case run partitioned (its own solvers) and monolithic, side by side.
+"""``make compare CASE=gs094``: the case run partitioned (its own solvers) and monolithic, side by side;
+``AGAINST="key=value ..."``: the case against itself with those overrides (e.g. the lumped grains against
+the bonded ones); ``python -m workflow compare --runs A B``: two finished run folders.
 
 Writes results/<case>/compare/: partitioned/ and monolithic/ (each a full result folder),
 compare_stress_strain.png, compare_pressure_strain.png and compare.json with
@@ -45,20 +47,22 @@ def _jaccard(a: np.ndarray, b: np.ndarray) -> float | None:
     return float((a & b).sum() / union) if union else None
 
 
-def metrics(hp: dict, hm: dict, sp: dict, sm: dict) -> dict:
-    """The comparison figures from two histories (partitioned ``hp``, monolithic ``hm``) and summaries."""
+def metrics(hp: dict, hm: dict, sp: dict, sm: dict, labels=("partitioned", "monolithic")) -> dict:
+    """The comparison figures from two histories (partitioned ``hp``, monolithic ``hm``: the reference) and
+    summaries; ``labels`` name the two runs in the keys."""
     # from the histories, so that a run that stopped with an error still counts for what it reached
     sig = {k: float(h["stress"].max()) for k, h in (("p", hp), ("m", hm))}
     init = {k: (float(h["strain"][np.argmax(h["n_torn"] > 0)]) if (h["n_torn"] > 0).any() else None)
             for k, h in (("p", hp), ("m", hm))}
+    a, b = labels
     out = {
-        "sigma_max_partitioned_Pa": sig["p"], "sigma_max_monolithic_Pa": sig["m"],
-        "crack_initiation_strain_partitioned": init["p"], "crack_initiation_strain_monolithic": init["m"],
-        "end_partitioned": sp.get("end", sp.get("error")), "end_monolithic": sm.get("end", sm.get("error")),
-        "final_strain_partitioned": float(hp["strain"][-1]), "final_strain_monolithic": float(hm["strain"][-1]),
-        "wall_s_partitioned": sp.get("wall_s"), "wall_s_monolithic": sm.get("wall_s"),
-        "solvers_partitioned": sp.get("solvers_started"), "solvers_monolithic": sm.get("solvers_started"),
-        "regularisation_force_ratio_max_monolithic": sm.get("regularisation_force_ratio_max"),
+        f"sigma_max_{a}_Pa": sig["p"], f"sigma_max_{b}_Pa": sig["m"],
+        f"crack_initiation_strain_{a}": init["p"], f"crack_initiation_strain_{b}": init["m"],
+        f"end_{a}": sp.get("end", sp.get("error")), f"end_{b}": sm.get("end", sm.get("error")),
+        f"final_strain_{a}": float(hp["strain"][-1]), f"final_strain_{b}": float(hm["strain"][-1]),
+        f"wall_s_{a}": sp.get("wall_s"), f"wall_s_{b}": sm.get("wall_s"),
+        f"solvers_{a}": sp.get("solvers_started"), f"solvers_{b}": sm.get("solvers_started"),
+        f"regularisation_force_ratio_max_{b}": sm.get("regularisation_force_ratio_max"),
     }
     out["rel_diff_sigma_max"] = _rel(sig["p"], sig["m"])
     out["rel_diff_crack_initiation_strain"] = _rel(init["p"], init["m"])
@@ -151,29 +155,64 @@ def report(run_pair, name: str, overrides: list[str]) -> int:
     return 0 if res.get("status") == "ok" else 1
 
 
-def run_pair(name: str, overrides: list[str]) -> dict:
+def run_pair(name: str, overrides: list[str], against: list[str] | tuple = ()) -> dict:
+    """The case partitioned against the monolithic reference, or (``against``: overrides) against the
+    same case with those overrides, the reference then (labels "case" and "against"); into
+    results/<case>/compare/."""
     base = load_case(name, overrides)
     if base["scene"]["kind"] != "tensile" or not base["effects"]["flow"]:
         raise CaseError(f"scene.kind = {base['scene']['kind']!r}: make compare needs a coupled tensile case "
                         f"(effects.flow and effects.deformation)")
     root = Path(base["output"]["directory"]) / name / "compare"
-    if base["coupling"]["scheme"] == "monolithic":
+    if against:
+        load_case(name, [*overrides, *against])             # a bad AGAINST fails here, before any run
+        labels, variants = ("case", "against"), (("case", []), ("against", list(against)))
+    elif base["coupling"]["scheme"] == "monolithic":
         raise CaseError("coupling.scheme = 'monolithic': make compare runs the case partitioned against the "
                         "monolithic reference; leave the scheme partitioned")
-    summaries = run_labelled(name, overrides, root,
-                             (("partitioned", []), ("monolithic", ["coupling.scheme=monolithic"])))
-    hist = {k: _history(root / k) if (root / k / "history.h5").is_file() else None for k in summaries}
-    if hist["partitioned"] is None or hist["monolithic"] is None:
-        res = {"status": "failed", "errors": {k: s.get("error") for k, s in summaries.items()}}
     else:
-        res = metrics(hist["partitioned"], hist["monolithic"], summaries["partitioned"], summaries["monolithic"])
-        res["status"] = "ok" if all(s.get("status") == "ok" for s in summaries.values()) else "failed"
-        res["errors"] = {k: s.get("error") for k, s in summaries.items() if s.get("error")}
-        plots(root, hist["partitioned"], hist["monolithic"], name)
+        labels, variants = ("partitioned", "monolithic"), (("partitioned", []), ("monolithic", ["coupling.scheme=monolithic"]))
+    summaries = run_labelled(name, overrides, root, variants)
+    res = judge(root / labels[0], root / labels[1], summaries[labels[0]], summaries[labels[1]], labels, root, name)
+    if against:
+        res["against"] = list(against)
     res["case"] = name
     write_json(root / "compare.json", res)
     return res
 
 
-def main(name: str, overrides: list[str]) -> int:
-    return report(run_pair, name, overrides)
+def judge(dir_a: Path, dir_b: Path, sa: dict, sb: dict, labels, out: Path, name: str) -> dict:
+    """:func:`metrics` and :func:`plots` of the runs in ``dir_a`` and ``dir_b`` (the reference), with
+    their summaries; status ok when both runs are."""
+    ha = _history(dir_a) if (dir_a / "history.h5").is_file() else None
+    hb = _history(dir_b) if (dir_b / "history.h5").is_file() else None
+    if ha is None or hb is None:
+        return {"status": "failed", "errors": {labels[0]: sa.get("error"), labels[1]: sb.get("error")}}
+    res = metrics(ha, hb, sa, sb, labels)
+    res["status"] = "ok" if sa.get("status") == "ok" and sb.get("status") == "ok" else "failed"
+    res["errors"] = {k: s.get("error") for k, s in zip(labels, (sa, sb)) if s.get("error")}
+    plots(out, ha, hb, name, labels)
+    return res
+
+
+def compare_runs(dir_a: Path, dir_b: Path, out: Path | None = None) -> dict:
+    """Two finished run folders (each with summary.json and history.h5; ``dir_b`` the reference) judged
+    as make compare judges its pair, labels "a" and "b"; compare.json and the pictures into ``out``
+    (default ``dir_a``/../compare-<name of dir_b's parent>)."""
+    dir_a, dir_b = Path(dir_a), Path(dir_b)
+    for d in (dir_a, dir_b):
+        if not (d / "summary.json").is_file():
+            raise CaseError(f"compare --runs: {d} has no summary.json (not a run folder)")
+    sa, sb = (json.loads((d / "summary.json").read_text()) for d in (dir_a, dir_b))
+    out = Path(out) if out else dir_a.parent.parent / f"compare-{dir_a.parent.name}-{dir_b.parent.name}"
+    out.mkdir(parents=True, exist_ok=True)
+    res = judge(dir_a, dir_b, sa, sb, ("a", "b"), out, sa.get("case", dir_a.name))
+    res["runs"] = {"a": str(dir_a), "b": str(dir_b)}
+    write_json(out / "compare.json", res)
+    return res
+
+
+def main(name: str, overrides: list[str], against=(), runs=()) -> int:
+    if runs:
+        return report(lambda *_: compare_runs(*runs), name, overrides)
+    return report(lambda n, o: run_pair(n, o, against), name, overrides)

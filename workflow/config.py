@@ -254,6 +254,13 @@ def _check_consistency(case: Case) -> None:
     if not mat["C_eut"] > mat["C0"]:
         raise CaseError(f"material.C_eut = {mat['C_eut']!r}: must exceed C0 = {mat['C0']!r}")
     mech, cp = case["mechanics"], case["coupling"]
+    if mech["grain_model"] == "bonded":
+        from adapters.mechanics.bonded import cubic_lattice_error
+        geo = case["geometry"]
+        # the Voronoi cells tile the box: their mean volume is the box's over the grains
+        why = cubic_lattice_error(geo["box"], math.prod(geo["box"]) / geo["n_grains"], mech["sub_particles"])
+        if why:
+            raise CaseError(f"geometry.box = {list(geo['box'])!r}: {why}")
     if mech["grain_model"] != "lumped" and cp["scheme"] == "monolithic":
         raise CaseError(f"mechanics.grain_model = {mech['grain_model']!r}: coupling.scheme = 'monolithic' implements "
                         f"the lumped grain model only, allowed value is 'lumped'")

@@ -109,14 +109,30 @@ def grain_lattice(idx: np.ndarray, grain: np.ndarray, s: float, E: float, nu: fl
     return bonds, bond_k, dil, lam_d
 
 
+def lattice_cells(box, grain_volume_mean: float, n_sub: int) -> tuple[np.ndarray, np.ndarray]:
+    """Cells per box edge n and the spacings box / n [m] of the sub-particle lattice: n the whole number
+    nearest box / s0, s0 = (V_grain,mean / n_sub)^(1/3)."""
+    box = np.asarray(box, float)
+    s0 = (grain_volume_mean / n_sub) ** (1 / 3)
+    n = np.maximum(1, np.round(box / s0).astype(int))
+    return n, box / n
+
+
+def cubic_lattice_error(box, grain_volume_mean: float, n_sub: int) -> str | None:
+    """Why the lattice of ``box`` is not cubic (unequal spacings), or None."""
+    n, s = lattice_cells(box, grain_volume_mean, n_sub)
+    if np.ptp(s) > 1e-9 * s.mean():
+        return (f"the bonded model needs a cubic lattice, and the box {np.asarray(box).tolist()} gives "
+                f"{n.tolist()} cells of {s.tolist()} m: make its edges whole multiples of one spacing")
+    return None
+
+
 def build_units(mechanics, material, box, ms, n_sub: int):
     """The bonded scene of ``ms`` in ``box`` [m], its sub-particles' grains, the channel of each member,
     the bonds and their (k_n, k_s, A_perp)."""
     t = ms.tess
     box = np.asarray(box, float)
-    s0 = (t.grain_volume.mean() / n_sub) ** (1 / 3)
-    n = np.maximum(1, np.round(box / s0).astype(int))
-    s = box / n
+    n, s = lattice_cells(box, t.grain_volume.mean(), n_sub)
     idx = np.stack(np.meshgrid(*[np.arange(k) for k in n], indexing="ij"), axis=-1).reshape(-1, 3)
     pos = (idx + 0.5) * s
     grain = cKDTree(t.nuclei).query(pos)[1]
@@ -128,9 +144,9 @@ def build_units(mechanics, material, box, ms, n_sub: int):
     for c, f in enumerate(inner):
         a, b = t.facet_grains[f]
         key[(min(a, b), max(a, b))] = c
-    if np.ptp(s) > 1e-9 * s.mean():
-        raise ValueError(f"geometry.box = {box.tolist()}: the bonded model needs a cubic lattice (equal cells per "
-                         f"edge length); make the box edges whole multiples of one spacing")
+    why = cubic_lattice_error(box, t.grain_volume.mean(), n_sub)
+    if why:
+        raise ValueError(f"geometry.box = {box.tolist()}: {why}")
     bonds, bond_k, dil, lam_d = grain_lattice(idx, grain, float(s.mean()), material.E, material.nu, material.m)
     pairs, pair_ch = [], []
     for off in OFFSETS:

@@ -1,4 +1,5 @@
-"""Reference mechanics: the lumped grain model of docs/deformation.md solved quasi-statically in process.
+"""Reference mechanics: the lumped (and the bonded) grain model of docs/deformation.md solved quasi-statically
+in process.
 
 No YADE and no dynamics: every increment is the exact static equilibrium of the same discrete model
 the YADE server integrates with damped, mass-scaled explicit dynamics (linearised kinematics: the
@@ -22,7 +23,8 @@ K_ii (all channels intact), so grains left without any support after tearing (a 
 determined; it vanishes as eps -> 0 and its largest force over the contact forces is reported.
 Equilibrium = min Pi over the free degrees of freedom (supports: blocked translations follow the
 imposed velocity, blocked rotations stay zero): Newton on the active contact set with an Armijo line
-search on Pi, sparse direct solves (SuperLU). After the increment, compressed contacts creep by
+search on Pi, sparse direct solves (SuperLU factors kept, low-rank updates of them for the steps that
+change a few contacts or channels: :meth:`ReferenceMechanics.solve`). After the increment, compressed contacts creep by
 Ludwik's law exactly as in the YADE server: d(delta_e)/dt = -d (k_n delta_e / (A k_lud))^(1/m).
 
 Bonded grain model (``bonds`` given; adapters/mechanics/bonded.py builds them): the bodies are the

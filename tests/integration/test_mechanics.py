@@ -6,7 +6,6 @@ import signal
 import numpy as np
 import pytest
 
-from adapters.mechanics.base import MechScene
 from adapters.process import SolverDied
 from workflow.config import load_case
 from workflow.run import run_case

@@ -76,11 +76,16 @@ def test_bond_shifts_are_saved_restored_and_checkpointed():
     assert np.array_equal(mech.bond_shift, d["bond_shift"]) and mech.time == float(d["time"])
 
 
-def test_bonded_model_may_use_the_reference_but_not_the_monolithic_scheme():
+def test_bonded_model_may_use_the_reference_but_not_the_monolithic_scheme_nor_a_non_cubic_lattice():
     from workflow.config import CaseError
     build_case({"mechanics": {"solver": "reference", "grain_model": "bonded"}})
     with pytest.raises(CaseError, match="grain_model = 'bonded'.*monolithic.*lumped"):
         build_case({"coupling": {"scheme": "monolithic"}, "mechanics": {"grain_model": "bonded"}})
+    # a box whose lattice cells are not cubes is refused when the case is loaded, before any solver
+    with pytest.raises(CaseError, match=r"geometry.box = \[0.00045, 0.00045, 0.0005\]: the bonded model needs a cubic "
+                                        r"lattice.*\[11, 11, 12\] cells"):
+        build_case({"mechanics": {"grain_model": "bonded"}, "geometry": {"box": [4.5e-4, 4.5e-4, 5e-4]}})
+    build_case({"geometry": {"box": [4.5e-4, 4.5e-4, 5e-4]}})            # the lumped model has no lattice
 
 
 def test_static_bonded_tensile_test_tears_with_every_increment_verified(tmp_results):

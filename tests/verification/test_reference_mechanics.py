@@ -5,7 +5,7 @@ import pytest
 
 from adapters.mechanics import build_scene
 from adapters.mechanics.reference import ReferenceMechanics
-from workflow.config import build_case, load_case
+from workflow.config import load_case
 from workflow.run import run_case
 from workflow.solidification import solidify
 
