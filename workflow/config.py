@@ -261,6 +261,10 @@ def _check_consistency(case: Case) -> None:
         why = cubic_lattice_error(geo["box"], math.prod(geo["box"]) / geo["n_grains"], mech["sub_particles"])
         if why:
             raise CaseError(f"geometry.box = {list(geo['box'])!r}: {why}")
+    if mech["member_axis"] != "lattice" and (mech["grain_model"] != "bonded" or mech["solver"] != "reference"):
+        raise CaseError(f"mechanics.member_axis = {mech['member_axis']!r}: the bonded model's static reference only "
+                        f"(mechanics.grain_model = 'bonded', mechanics.solver = 'reference'; YADE's members act along "
+                        f"their centre line, the lumped model's lie on the facet normal), allowed value is 'lattice'")
     if mech["grain_model"] != "lumped" and cp["scheme"] == "monolithic":
         raise CaseError(f"mechanics.grain_model = {mech['grain_model']!r}: coupling.scheme = 'monolithic' implements "
                         f"the lumped grain model only, allowed value is 'lumped'")

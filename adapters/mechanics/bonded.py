@@ -307,5 +307,7 @@ class BondedReferenceMechanics(BondedGrains, ReferenceMechanics):
 
     def __init__(self, mechanics, material, box, ms, h_min, viscoplastic=True, *, regularisation):
         scene, extra = self._build(mechanics, material, box, ms)
+        # mechanics.member_axis: "lattice" (the members' centre lines, as in YADE) or "facet" (the normal)
+        axis = scene.normal if mechanics.member_axis == "facet" else None
         ReferenceMechanics.__init__(self, scene, material, h_min, viscoplastic, regularisation=regularisation,
-                                    bonds=extra)
+                                    bonds=extra, member_axis=axis)

@@ -77,11 +77,13 @@ class ReferenceMechanics(MechanicsSolver):
     name = "reference"
 
     def __init__(self, scene: MechScene, material, h_min: float, viscoplastic: bool = True, *,
-                 regularisation: float = 1e-6, max_newton: int = 200, bonds=None):
+                 regularisation: float = 1e-6, max_newton: int = 200, bonds=None, member_axis=None):
         """``material``: the case's [material] settings; ``h_min`` the lower bound of h in the shear stiffness
         [m]; ``regularisation`` eps of the drag term; ``bonds`` None (lumped grains) or the bonded model's
         (bonds (B, 2), bond_k (B, 3): k_n [N/m], k_s (0), Ludwik cross-section [m2]; dilatation (D, 3): bond
-        index, c of its first and second body; lambda' [Pa]) of adapters/mechanics/bonded.py."""
+        index, c of its first and second body; lambda' [Pa]) of adapters/mechanics/bonded.py;
+        ``member_axis`` None (each member's laws along and across its centre line e, as YADE's) or (C, 3)
+        unit vectors that take the place of e (the bonded model's ``mechanics.member_axis = "facet"``)."""
         s = scene
         self.scene = s
         N, C = len(s.pos), len(s.pairs)
@@ -89,7 +91,7 @@ class ReferenceMechanics(MechanicsSolver):
         a, b = s.pairs[:, 0], s.pairs[:, 1]
         dx = s.pos[b] - s.pos[a]
         self.d = np.linalg.norm(dx, axis=1)
-        self.e = dx / self.d[:, None]
+        self.e = dx / self.d[:, None] if member_axis is None else np.asarray(member_axis, float)
         self.kn = material.E * s.area / self.d
         self.E_c, self.h_min = material.E_c, h_min
         self.h0 = s.h0.copy()              # solidified half-width [m] (set_half_width while solidifying)

@@ -86,6 +86,10 @@ def test_bonded_model_may_use_the_reference_but_not_the_monolithic_scheme_nor_a_
                                         r"lattice.*\[11, 11, 12\] cells"):
         build_case({"mechanics": {"grain_model": "bonded"}, "geometry": {"box": [4.5e-4, 4.5e-4, 5e-4]}})
     build_case({"geometry": {"box": [4.5e-4, 4.5e-4, 5e-4]}})            # the lumped model has no lattice
+    # facet-aligned members exist in the static reference of the bonded model only
+    for other in ({"grain_model": "bonded"}, {"solver": "reference"}):
+        with pytest.raises(CaseError, match="member_axis = 'facet': the bonded model's static reference only"):
+            build_case({"mechanics": {"member_axis": "facet", **other}})
 
 
 def test_static_bonded_tensile_test_tears_with_every_increment_verified(tmp_results):
@@ -100,3 +104,22 @@ def test_static_bonded_tensile_test_tears_with_every_increment_verified(tmp_resu
     assert s["end"].startswith("fractured")
     assert "dem_steps_per_increment" not in s                  # a static solver takes no DEM steps
     assert s["regularisation_force_ratio_max"] < 1e-2
+
+
+def test_facet_aligned_members_bring_the_bonded_model_to_the_lumped_one_before_the_first_tear(tmp_results):
+    # the 20-grain scene to strain 0.005 (no tear yet), all three static: the grains barely deform
+    # (E / E_c ~ 4000), so before the first tear the bonded model should carry what the lumped one does.
+    # With members along their lattice line (YADE's) it carries 696.1 kPa against 733.7 kPa (-5.1%):
+    # their shear springs act across a line up to ~25 degrees off the facet normal. With the laws on the
+    # facet normal (mechanics.member_axis = "facet") 723.8 kPa (-1.3%). Asserted: facet within 2.5%,
+    # and closer than lattice
+    base = ["geometry.n_grains=20", "geometry.box=[2.7e-4,2.7e-4,2.7e-4]", "geometry.seed=3", "mechanics.solver=reference",
+            "mechanics.max_strain=0.005", "output.png=false", "output.checkpoint_every=0"]
+    stress = {}
+    for label, extra in (("lumped", []), ("lattice", ["mechanics.grain_model=bonded"]),
+                         ("facet", ["mechanics.grain_model=bonded", "mechanics.member_axis=facet"])):
+        s = run_case(load_case("gs094", base + extra + [f"output.directory=\"{label}\""]))
+        assert s["status"] == "ok" and s["n_torn_channels"] == 0
+        stress[label] = s["stress_xx_Pa"]
+    assert stress["facet"] == pytest.approx(stress["lumped"], rel=0.025)
+    assert abs(stress["facet"] / stress["lumped"] - 1) < abs(stress["lattice"] / stress["lumped"] - 1)
