@@ -37,6 +37,9 @@ dilatation term:
 - channel width: the mean over its members of 2 h_f + (u_b - u_a) . n_f;
 - supports act on the outer lattice layers, whose centres lie s/2 inside the faces: the pulled layer
   moves at strain_rate (L - s), so that the strain is that of the lattice between the supports.
+Solvers: YADE (:class:`BondedYadeMechanics`, damped explicit dynamics) or the static equilibrium of each
+increment (:class:`BondedReferenceMechanics`, adapters/mechanics/reference.py, ``mechanics.solver =
+"reference"``), which can also put the members' laws on the facet normal (``mechanics.member_axis``).
 """
 from __future__ import annotations
 

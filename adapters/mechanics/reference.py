@@ -24,8 +24,8 @@ determined; it vanishes as eps -> 0 and its largest force over the contact force
 Equilibrium = min Pi over the free degrees of freedom (supports: blocked translations follow the
 imposed velocity, blocked rotations stay zero): Newton on the active contact set with an Armijo line
 search on Pi, sparse direct solves (SuperLU factors kept, low-rank updates of them for the steps that
-change a few contacts or channels: :meth:`ReferenceMechanics.solve`). After the increment, compressed contacts creep by
-Ludwik's law exactly as in the YADE server: d(delta_e)/dt = -d (k_n delta_e / (A k_lud))^(1/m).
+change a few contacts or channels: :meth:`ReferenceMechanics.solve`). After the increment, compressed
+contacts creep by Ludwik's law exactly as in the YADE server: d(delta_e)/dt = -d (k_n delta_e / (A k_lud))^(1/m).
 
 Bonded grain model (``bonds`` given; adapters/mechanics/bonded.py builds them): the bodies are the
 sub-particles (translations only, every rotation blocked), the channel terms above act between
@@ -157,8 +157,8 @@ class ReferenceMechanics(MechanicsSolver):
 
     def _bonded(self, bonds, pos, vol, n6):
         """The bonded model's operators: Bb (B x 6N, the bond elongations), G (N x B, d theta / d g), Th = G Bb
-        (N x 6N, theta), their
-        stiffness Kb = Bb^T diag(k_b) Bb + Th^T diag(lambda' V) Th and the bond shifts t_b (zero)."""
+        (N x 6N, theta), their stiffness Kb = Bb^T diag(k_b) Bb + Th^T diag(lambda' V) Th and the bond
+        shifts t_b (zero); for the lumped model (``bonds`` None) Kb = 0 and no bonds."""
         if bonds is None:
             self.bonds = np.zeros((0, 2), dtype=np.int64)
             self.Kb = sp.csr_matrix((n6, n6))
