@@ -113,3 +113,22 @@ def static_block(load, rate=1e-3, viscoplastic=False, n=6, s=2.5e-5, increments=
     for _ in range(increments):
         st = mech.advance(np.zeros(0), np.zeros(0, bool), dt)
     return (*bulk_strain_stress(mech, st, idx, extra[0], n, s), st, scene, mech)
+
+
+def assert_lattice_tensor(block, ax: int, rel_11: float, rel_12: float, rel_44: float) -> None:
+    """The bonded lattice's elastic tensor from ``block(load)`` -> (strain, stress, ...) under a homogeneous
+    strain on every sub-particle: uniaxial strain along ``ax`` gives C_11 = lambda + 2 mu and C_12 =
+    lambda, simple shear in the plane (ax, ax + 1) C_44 = mu (isotropy: (C_11 - C_12) / 2), each within
+    its relative tolerance."""
+    from adapters.mechanics.bonded import lame
+    mu, lam_d = lame(E, MAT.nu)
+    lam = mu + lam_d
+    unit = np.eye(3)
+    eps, S, *_ = block(("affine", np.outer(unit[ax], unit[ax])))
+    e = eps[ax, ax]
+    assert S[ax, ax] / e == pytest.approx(lam + 2 * mu, rel=rel_11)                  # C_11
+    for k in {0, 1, 2} - {ax}:
+        assert S[k, k] / e == pytest.approx(lam, rel=rel_12)                          # C_12
+    b = (ax + 1) % 3
+    eps, S, *_ = block(("affine", np.outer(unit[ax], unit[b])))
+    assert S[ax, b] / (2 * eps[ax, b]) == pytest.approx(mu, rel=rel_44)              # C_44

@@ -7,6 +7,7 @@ compare_stress_strain.png, compare_pressure_strain.png and compare.json with
 - rel_diff_sigma_max = |sigma_max,part - sigma_max,mono| / sigma_max,mono (the same for the
   crack-initiation strain, the strain of the first increment with a torn channel), both taken from
   the histories, so that a run that stopped with an error counts for what it reached;
+- first_torn_<label>: the channels of each run's first increment with a torn channel;
 - torn_set_jaccard = |T_part & T_mono| / |T_part | T_mono| of the torn channels at the end of each run,
   at the last strain both runs reached (torn_set_jaccard_common_strain), and at every monolithic strain
   with a torn channel up to there (torn_set_jaccard_by_strain: [strain, overlap] pairs);
@@ -67,6 +68,9 @@ def metrics(hp: dict, hm: dict, sp: dict, sm: dict, labels=("partitioned", "mono
     out["rel_diff_sigma_max"] = _rel(sig["p"], sig["m"])
     out["rel_diff_crack_initiation_strain"] = _rel(init["p"], init["m"])
     tp, tm = hp.get("torn_channels"), hm.get("torn_channels")
+    for lab, t in ((a, tp), (b, tm)):       # where each run tore first: the channels of its first torn increment
+        first_inc = np.flatnonzero(np.asarray(t).any(axis=1)) if t is not None and len(t) else []
+        out[f"first_torn_{lab}"] = np.flatnonzero(t[first_inc[0]]).tolist() if len(first_inc) else []
     if tp is not None and tm is not None and len(tp) and len(tm):
         out["torn_set_jaccard"] = _jaccard(tp[-1].astype(bool), tm[-1].astype(bool))
         common = min(hp["strain"][-1], hm["strain"][-1])

@@ -13,7 +13,7 @@ from workflow.run import run_case
 from ..faults.helpers import listening_sockets
 from ..loops import mechanics
 from ..scenes import (E, KS, MAT, M, assert_creeps_at_ludwik_rate, bonded_block_scene, bulk_strain_stress,
-                      static_block, two_grains)
+                      static_block, two_grains, assert_lattice_tensor)
 
 pytestmark = pytest.mark.yade
 
@@ -145,9 +145,6 @@ def run_block(load, n=6, increments=4, **kw):
         return (*bulk_strain_stress(mech, st, idx, bonds, n), st, scene)
 
 
-UNIT = np.eye(3)
-
-
 @pytest.mark.parametrize("ax", [0, 1, 2], ids="xyz")
 def test_bonded_lattice_has_the_isotropic_elastic_tensor_of_E_and_nu(ax):
     # a homogeneous strain imposed on every sub-particle: the stress of the bond and dilatation forces
@@ -155,17 +152,7 @@ def test_bonded_lattice_has_the_isotropic_elastic_tensor_of_E_and_nu(ax):
     # 2 : 1 : 3/8), the dilatation term lambda - mu. Uniaxial strain along ax gives C_11 and C_12, simple
     # shear in the plane (ax, ax + 1) C_44 (isotropy: C_44 = (C_11 - C_12) / 2). Tolerance 0.5%: at the
     # strain of 2e-4 the bonds' stretch is linear in the strain to 1e-4 of it
-    from adapters.mechanics.bonded import lame
-    mu, lam_d = lame(E, MAT.nu)
-    lam = mu + lam_d
-    eps, S, *_ = run_block(("affine", np.outer(UNIT[ax], UNIT[ax])))
-    e = eps[ax, ax]
-    assert S[ax, ax] / e == pytest.approx(lam + 2 * mu, rel=5e-3)                     # C_11
-    for k in {0, 1, 2} - {ax}:
-        assert S[k, k] / e == pytest.approx(lam, rel=5e-3)                              # C_12
-    b = (ax + 1) % 3
-    eps, S, *_ = run_block(("affine", np.outer(UNIT[ax], UNIT[b])))
-    assert S[ax, b] / (2 * eps[ax, b]) == pytest.approx(mu, rel=5e-3)                   # C_44 = (C_11 - C_12) / 2
+    assert_lattice_tensor(run_block, ax, 5e-3, 5e-3, 5e-3)
 
 
 @pytest.mark.parametrize("ax", [0, 1, 2], ids="xyz")

@@ -50,6 +50,7 @@ def test_compare_runs_judges_two_finished_folders(tmp_path):
     assert res["rel_diff_sigma_max"] == pytest.approx(0.2)
     assert res["rel_diff_crack_initiation_strain"] == pytest.approx(1 / 3)
     assert res["torn_set_jaccard"] == pytest.approx(1 / 3)
+    assert res["first_torn_a"] == [1] and res["first_torn_b"] == [1, 2]     # where each run tore first
     out = tmp_path / "compare-p1-p2"
     assert (out / "compare.json").is_file() and (out / "compare_stress_strain.png").is_file()
 

@@ -8,9 +8,7 @@ from adapters.mechanics.bonded import lame
 from workflow.config import build_case, load_case
 from workflow.run import run_case
 
-from ..scenes import E, KS, M, MAT, static_block
-
-UNIT = np.eye(3)
+from ..scenes import E, KS, M, MAT, assert_lattice_tensor, static_block
 
 
 @pytest.mark.parametrize("ax", [0, 1, 2], ids="xyz")
@@ -19,16 +17,7 @@ def test_static_bonded_lattice_has_the_exact_elastic_tensor(ax):
     # with C_11 = lambda + 2 mu, C_12 = lambda, C_44 = mu of the lattice (adapters/mechanics/bonded.py).
     # The model is linear, so the only error is the Love-Weber sum's deformed bond vectors: C_11 is off by
     # the strain, 2e-4 (tolerance 3e-4); C_12 and C_44 by 5.7e-13 (tolerance 1e-9)
-    mu, lam_d = lame(E, MAT.nu)
-    lam = mu + lam_d
-    eps, S, *_ = static_block(("affine", np.outer(UNIT[ax], UNIT[ax])))
-    e = eps[ax, ax]
-    assert S[ax, ax] / e == pytest.approx(lam + 2 * mu, rel=3e-4)
-    for k in {0, 1, 2} - {ax}:
-        assert S[k, k] / e == pytest.approx(lam, rel=1e-9)
-    b = (ax + 1) % 3
-    eps, S, *_ = static_block(("affine", np.outer(UNIT[ax], UNIT[b])))
-    assert S[ax, b] / (2 * eps[ax, b]) == pytest.approx(mu, rel=1e-9)
+    assert_lattice_tensor(static_block, ax, 3e-4, 1e-9, 1e-9)
 
 
 @pytest.mark.parametrize("sign", [1.0, -1.0], ids=["tension", "compression"])
