@@ -81,19 +81,52 @@ def bench_flow(sizes=(1000, 8000), repeats=3):
 
 
 def bench_mechanics(sizes=(100, 500, 1000), steps=1000):
+    """YADE's DEM step, lumped and bonded. The bonded model also at nu = 1/4, where its dilatation term
+    (the many-body part of lambda, evaluated in Python at every step) vanishes: the difference is that
+    term's cost, ``dilatation_ms_per_step``."""
+    rows = _bench_model("lumped", sizes, steps)
+    bonded = _bench_model("bonded", sizes, steps // 5)
+    central = _bench_model("bonded", sizes, steps // 5, ["material.nu=0.25"])
+    for r, c in zip(bonded, central):
+        r["dilatation_ms_per_step"] = r["ms_per_step"] - c["ms_per_step"]
+    return rows + bonded + _bench_static_bonded(sizes)
+
+
+def _bench_static_bonded(sizes, strain_increment=5e-4):
+    """The bonded model's static reference (what ``mechanics.solver = auto`` runs it on): wall of one dry
+    increment of the production size 5e-4, the first (factorisations) and the next (kept factors)."""
+    from adapters.mechanics import make_mechanics_solver
+    from workflow.solidification import solidify
     rows = []
-    for model, st in (("lumped", steps), ("bonded", steps // 5)):
-        rows += _bench_model(model, sizes, st)
+    for n in sizes:
+        case = _case(n, ["solidification.target_gs=0.94", "effects.deformation=true", "mechanics.grain_model=\"bonded\"",
+                         "mechanics.solver=reference", f"mechanics.strain_increment={strain_increment}"])
+        ms = solidify(case)
+        s = case.settings
+        mech = make_mechanics_solver(s.mechanics, s.material, s.geometry.box, ms, s.effects.viscoplasticity)
+        C = len(ms.channels.half_width)
+        dt = strain_increment / case["mechanics"]["strain_rate"]
+        walls = []
+        for _ in range(2):
+            t = time.perf_counter()
+            mech.advance(np.zeros(C), np.zeros(C, bool), dt)
+            walls.append(time.perf_counter() - t)
+        mech.close()
+        rows.append({"grain_model": "bonded", "solver": "reference", "n_grains": n, "bodies": int(len(mech.scene.pos)),
+                     "s_first_increment": walls[0], "s_per_increment": walls[1],
+                     "s_per_1e-4_strain": walls[1] * 1e-4 / strain_increment})
+        print(json.dumps(rows[-1]), flush=True)
     return rows
 
 
-def _bench_model(model, sizes, steps):
+def _bench_model(model, sizes, steps, extra=()):
     from adapters.mechanics import make_mechanics_solver
     from workflow.solidification import solidify
     rows = []
     for n in sizes:
         case = _case(n, ["solidification.target_gs=0.94", "effects.deformation=true", f"mechanics.grain_model=\"{model}\"",
-                         f"mechanics.steps_per_increment={steps}", "mechanics.strain_increment=1e-5"])
+                         "mechanics.solver=yade", f"mechanics.steps_per_increment={steps}",
+                         "mechanics.strain_increment=1e-5", *extra])
         ms = solidify(case)
         s = case.settings
         mech = make_mechanics_solver(s.mechanics, s.material, s.geometry.box, ms, s.effects.viscoplasticity)

@@ -238,12 +238,27 @@ def build_case(values: dict, overrides: list[str] | tuple = (), name: str = "cas
     for section, fields in schema.items():
         case[section] = {n: copy.deepcopy(merged[section].get(n, f.default)) for n, f in fields.items()}
     case.name = name
+    _resolve_choices(case)
     _check_consistency(case)
     from .guards import check_output_directory, check_semantics
     check_output_directory(values.get("output", {}).get("directory") if isinstance(values.get("output"), dict) else None,
                            case["output"]["directory"])
     check_semantics(case)
     return case
+
+
+# mechanics.solver = "auto": the solver each grain model runs on unless the case names one. YADE's bonded
+# DEM costs ~7 h to fracture at 100 grains (2000-4000 steps per increment for 2-1%), its static
+# reference ~3-6 min for the same model (docs/deformation.md)
+AUTO_MECHANICS_SOLVER = {"lumped": "yade", "bonded": "reference"}
+
+
+def _resolve_choices(case: Case) -> None:
+    """Replace the ``auto`` choices that depend on other keys by what they stand for, so that every check
+    after this and the run's record see the solver that runs."""
+    mech = case["mechanics"]
+    if mech["solver"] == "auto":
+        mech["solver"] = AUTO_MECHANICS_SOLVER[mech["grain_model"]]
 
 
 def _check_consistency(case: Case) -> None:

@@ -40,6 +40,7 @@ import numpy as np  # noqa: E402
 
 from adapters import wire  # noqa: E402
 from adapters.mechanics.ludwik import relaxed_overlap  # noqa: E402
+from adapters.mechanics.masses import stiffness_sums  # noqa: E402
 
 
 def read_exact(fd, n):
@@ -124,22 +125,10 @@ class Scene:
         self.area, self.normal0, self.centroid, self.h0, self.d0 = area, normal, centroid, h0, d
         self.kn = E * area / d
         self.ks = Ec * area / (2 * np.maximum(h0, hmin))
-        # static mass scaling: m_i = mass_factor * (max k_n + sum k_s) * dt^2. Open channels act through
-        # k_s only, so the masses stay light enough for the grains to equilibrate within an increment;
-        # n simultaneous contacts give omega dt <= sqrt(n / mass_factor), stable (< 2) for n < 4 mass_factor
-        ksum = np.zeros(N)
-        kmax = np.zeros(N)
-        np.add.at(ksum, self.pairs[:, 0], self.ks)
-        np.add.at(ksum, self.pairs[:, 1], self.ks)
-        np.maximum.at(kmax, self.pairs[:, 0], self.kn)
-        np.maximum.at(kmax, self.pairs[:, 1], self.kn)
-        np.add.at(ksum, self.bonds[:, 0], bond_k[:, :2].sum(axis=1))      # bonds are always active
-        np.add.at(ksum, self.bonds[:, 1], bond_k[:, :2].sum(axis=1))
         self.bond_kn, self.bond_area, self.bond_d = bond_k[:, 0].copy(), bond_k[:, 2].copy(), db
         # dilatation term: W = sum_i lambda' V_i theta_i^2 / 2 over the sub-particles, theta_i = sum_b c_ib e_b
         # over its axial bonds b (e_b the bond strain); forces along those bonds from the positions at the
-        # start of each step. Its stiffness along a bond, lambda' (V_a c_a^2 + V_b c_b^2) / l^2, is bounded
-        # by lambda' (V_a c_a + V_b c_b) / l^2 (c <= 1), which adds to the mass scaling's sum
+        # start of each step
         self.dil_lam = 0.0 if dil_lam is None or dil is None or len(dil) == 0 else float(np.ravel(dil_lam)[0])
         if self.dil_lam != 0.0:
             self.dil_b = dil[:, 0].astype(int)
@@ -148,11 +137,15 @@ class Scene:
             self.dil_l0 = db[self.dil_b]
             self.vol = np.asarray(vol, float)
             self.dil_nodes = np.unique(np.concatenate([self.dil_a, self.dil_bb]))
-            kd = abs(self.dil_lam) * (self.vol[self.dil_a] * self.dil_ca + self.vol[self.dil_bb] * self.dil_cb) \
-                / self.dil_l0 ** 2
-            np.add.at(ksum, self.dil_a, kd)
-            np.add.at(ksum, self.dil_bb, kd)
-        self.mass = mass_factor * (kmax + ksum) * dt ** 2
+            self.dil_ids = [self.clump[i] for i in self.dil_nodes]     # the bodies whose permanent force step() sets
+        # static mass scaling (adapters/mechanics/masses.py): m_i = mass_factor * b_i * dt^2 with b_i the
+        # stiffest channel contact + every shear member, bond and the dilatation term's bound at i. Open
+        # channels act through k_s only, so the masses stay light enough for the grains to equilibrate
+        # within an increment; n simultaneous contacts give omega dt <= sqrt(n / mass_factor), stable (< 2)
+        # for n < 4 mass_factor
+        stiff = stiffness_sums(N, self.pairs, self.kn, self.ks, self.bonds, bond_k,
+                               dil if self.dil_lam != 0.0 else None, self.dil_lam, vol, db)
+        self.mass = mass_factor * stiff * dt ** 2
         r_eq = (3 * vol / (4 * np.pi)) ** (1 / 3)
         self.inertia = 0.4 * self.mass * r_eq ** 2 * 4.0   # rotational stiffness ~ k r^2 (x4 margin)
         self.blocked = blocked.astype(bool)
@@ -237,8 +230,6 @@ class Scene:
         """One DEM step; with the dilatation term, its forces from the positions the step starts from are
         set as permanent forces beside the pressure forces first."""
         if self.dil_lam != 0.0:
-            if getattr(self, "dil_ids", None) is None:
-                self.dil_ids = [self.clump[i] for i in self.dil_nodes]
             F = self.permF_p + self.dilatation()[0]
             setF, V3 = self.O.forces.setPermF, self.V3
             for cid, f in zip(self.dil_ids, F[self.dil_nodes].tolist()):     # plain floats: ~3x faster

@@ -34,8 +34,8 @@ REFUSED = [
     (["check", "suction", "--set", "mechanics.bc_z_min=free", "mechanics.bc_z_max=free"],
      "mechanics.bc_z_min = mechanics.bc_z_max = 'free': scene.kind = 'suction' needs a 'roller' or 'pulled' face "
      "normal to z to remove the rigid motions"),
-    (["check", "gs094", "--set", "mechanics.strain_increment=0.07"],
-     "mechanics.strain_increment = 0.07: must not exceed mechanics.max_strain = 0.06"),
+    (["check", "gs094", "--set", "mechanics.strain_increment=0.09"],
+     "mechanics.strain_increment = 0.09: must not exceed mechanics.max_strain = 0.08"),
     (["check", "gs094", "--set", "mechanics.steps_per_increment=1000000000"],
      "mechanics.steps_per_increment = 1000000000: out of range, allowed integer >= 1 and <= 100000"),
     (["check", "suction", "--set", "mechanics.imposed_pressure=1e30"],

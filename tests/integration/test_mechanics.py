@@ -74,7 +74,8 @@ def test_contact_creeps_at_ludwik_rate():
 
 def dry_curves(tmp_results, model, steps, extra=()):
     base = [*extra, "geometry.n_grains=30", "geometry.box=[3e-4,3e-4,3e-4]", "effects.flow=false", "effects.failure=false",
-            "mechanics.max_strain=1.5e-3", "output.png=false", f"mechanics.grain_model={model}"]
+            "mechanics.max_strain=1.5e-3", "output.png=false", f"mechanics.grain_model={model}",
+            "mechanics.solver=yade"]
     curves = []
     for n in steps:
         s = run_case(load_case("gs094", base + [f"mechanics.steps_per_increment={n}", f"output.directory=\"r{n}\""]))
@@ -124,7 +125,7 @@ def test_a_dead_yade_stops_the_run_with_a_clear_message():
 
 
 def test_bonded_suction_gives_stress_minus_p(tmp_results):
-    s = run_case(load_case("suction", ["output.png=false", "mechanics.grain_model=\"bonded\""]))
+    s = run_case(load_case("suction", ["output.png=false", "mechanics.grain_model=\"bonded\"", "mechanics.solver=yade"]))
     assert s["status"] == "ok" and s["grain_model"] == "bonded"
     assert s["stress_xx_Pa"] == pytest.approx(-s["imposed_pressure_Pa"], rel=0.02)
 
@@ -261,7 +262,7 @@ def test_a_restore_puts_back_the_very_state_so_a_repeated_advance_is_bit_identic
     from adapters.mechanics import increment_time
     from workflow.solidification import solidify
     case = load_case("gs094", TINY + ["effects.flow=false", "effects.failure=false",
-                                      f"mechanics.grain_model={model}"])
+                                      f"mechanics.grain_model={model}", "mechanics.solver=yade"])
     ms = solidify(case)
     C = len(ms.channels.half_width)
     dt = increment_time(case.settings.mechanics)

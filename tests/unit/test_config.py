@@ -123,6 +123,21 @@ def test_equilibrium_stepping_keys_are_validated(overrides, words):
         assert w in str(err.value)
 
 
+@pytest.mark.parametrize("overrides, solver", [
+    ([], "yade"),
+    (["mechanics.grain_model=bonded"], "reference"),
+    (["mechanics.grain_model=bonded", "mechanics.solver=yade"], "yade"),
+    (["mechanics.solver=reference"], "reference"),
+])
+def test_the_auto_mechanics_solver_is_resolved_at_load_by_the_grain_model(overrides, solver):
+    # YADE carries the lumped model; the bonded model runs on its static reference unless the case asks for
+    # YADE (~7 h against ~3-6 min at 100 grains, docs/deformation.md). Every later check and the run's
+    # record see the solver that runs, never "auto"
+    case = build_case({}, overrides)
+    assert case["mechanics"]["solver"] == solver == case.settings.mechanics.solver
+    assert load_schema()["mechanics"]["solver"].default == "auto"
+
+
 @pytest.mark.parametrize("overrides, got", [
     (["coupling.reuse_across_tears=true", "coupling.acceleration=aitken"], "('partitioned', 'aitken')"),
     (["coupling.reuse_across_tears=true", "coupling.scheme=monolithic"], "('monolithic', 'iqn-ils')"),

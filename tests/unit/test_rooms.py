@@ -63,3 +63,17 @@ def test_the_accuracy_study_runs_cases_only_through_the_sweep_engine():
     bad = sorted(m for m in found if m.startswith(("adapters", "workflow.run", "workflow.scenes", "workflow.modules",
                                                     "workflow.compare")))
     assert not bad and "workflow.sweep" in found, bad
+
+
+def test_the_yade_server_takes_from_the_project_only_what_its_row_names():
+    # YADE's own interpreter runs yade_scripts/: of the project it may import the wire framing and the two
+    # numpy-only mechanics helpers (the Ludwik update, the mass scaling), nothing that needs the venv
+    allowed = {"adapters.wire", "adapters.mechanics.ludwik", "adapters.mechanics.masses"}
+    for path in modules("yade_scripts"):
+        # ("adapters" itself is the base of ``from adapters import wire``, which also yields adapters.wire)
+        found = {m for m in imports(path) if m.split(".")[0] in ("adapters", "workflow") and m != "adapters"}
+        found = {m for m in found if not any(m.startswith(a + ".") for a in allowed)}
+        assert found <= allowed, f"{path.relative_to(ROOT)} imports {sorted(found - allowed)}"
+    for name in ("ludwik", "masses"):
+        assert imports(ROOT / "adapters" / "mechanics" / f"{name}.py") <= {"__future__", "__future__.annotations",
+                                                                            "numpy"}, name
