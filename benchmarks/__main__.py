@@ -89,12 +89,13 @@ def bench_mechanics(sizes=(100, 500, 1000), steps=1000):
     central = _bench_model("bonded", sizes, steps // 5, ["material.nu=0.25"])
     for r, c in zip(bonded, central):
         r["dilatation_ms_per_step"] = r["ms_per_step"] - c["ms_per_step"]
-    return rows + bonded + _bench_static_bonded(sizes)
+    return rows + bonded + _bench_static_bonded(tuple(n for n in sizes if n <= 500))   # 1000: 81k unknowns, 3D fill
 
 
 def _bench_static_bonded(sizes, strain_increment=5e-4):
     """The bonded model's static reference (what ``mechanics.solver = auto`` runs it on): wall of one dry
-    increment of the production size 5e-4, the first (factorisations) and the next (kept factors)."""
+    increment of the production size 5e-4, the first (factorisations) and the next (the kept factors if it
+    starts from the same contact set, else a factorisation: at 500 grains the first closes contacts)."""
     from adapters.mechanics import make_mechanics_solver
     from workflow.solidification import solidify
     rows = []
