@@ -75,8 +75,9 @@ def test_bonded_model_may_use_the_reference_but_not_the_monolithic_scheme_nor_a_
                                         r"lattice.*\[11, 11, 12\] cells"):
         build_case({"mechanics": {"grain_model": "bonded"}, "geometry": {"box": [4.5e-4, 4.5e-4, 5e-4]}})
     build_case({"geometry": {"box": [4.5e-4, 4.5e-4, 5e-4]}})            # the lumped model has no lattice
-    # facet-aligned members exist in the static reference of the bonded model only
-    for other in ({"grain_model": "bonded"}, {"solver": "reference"}):
+    # facet-aligned members exist in the static reference of the bonded model only (which auto gives it)
+    build_case({"mechanics": {"member_axis": "facet", "grain_model": "bonded"}})
+    for other in ({"grain_model": "bonded", "solver": "yade"}, {"solver": "reference"}):
         with pytest.raises(CaseError, match="member_axis = 'facet': the bonded model's static reference only"):
             build_case({"mechanics": {"member_axis": "facet", **other}})
 
