@@ -113,6 +113,20 @@ def clean_stale_dirs() -> list[Path]:
     return removed
 
 
+# One thread in every solver process and in the coordinator. OpenMP (YADE's interaction loop) and BLAS
+# add up in an order that depends on how many threads they run, and the coupling turns a rounding into a
+# different iterate and, through the tears, a different curve: a run under Dask (whose workers set these
+# three) and the same run started directly used to differ from the first increment on (gs094 seed 1:
+# sigma_max 1.680 against 1.705 MPa, fractured at 0.0515 against 0.043; docs/coupling.md). Pinned, a run
+# gives the same digits however and on however many cores it is started.
+ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def one_thread_env(env: dict | None = None) -> dict:
+    """``env`` (default: this process's environment) with :data:`ONE_THREAD` set."""
+    return {**(os.environ if env is None else env), **ONE_THREAD}
+
+
 def _die_with_parent():
     os.setsid()
     try:
@@ -141,7 +155,7 @@ class SolverProcess:
         self.log_path = self.dir / "solver.log"
         self._log = open(self.log_path, "w+b")
         argv = argv_fn(self)
-        self.proc = subprocess.Popen(argv, cwd=cwd, env=env, stdin=subprocess.DEVNULL, stdout=self._log,
+        self.proc = subprocess.Popen(argv, cwd=cwd, env=one_thread_env(env), stdin=subprocess.DEVNULL, stdout=self._log,
                                      stderr=subprocess.STDOUT, preexec_fn=_die_with_parent)
         _LIVE.add(self)
         self.wfd = None

@@ -1,3 +1,4 @@
+import os
 import sys
 from pathlib import Path
 
@@ -5,6 +6,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from adapters.process import ONE_THREAD  # noqa: E402
+
+os.environ.update(ONE_THREAD)      # as `python -m workflow` does: in-process runs give a run's digits
 # FreeFEM and YADE are required: `make test` installs them first, and a missing solver fails its tests.
 
 
