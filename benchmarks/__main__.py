@@ -112,12 +112,35 @@ def _bench_static_bonded(sizes, strain_increment=5e-4):
             t = time.perf_counter()
             mech.advance(np.zeros(C), np.zeros(C, bool), dt)
             walls.append(time.perf_counter() - t)
-        mech.close()
         rows.append({"grain_model": "bonded", "solver": "reference", "n_grains": n, "bodies": int(len(mech.scene.pos)),
                      "s_first_increment": walls[0], "s_per_increment": walls[1],
                      "s_per_1e-4_strain": walls[1] * 1e-4 / strain_increment})
+        if n == min(sizes):
+            rows[-1].update(_factorisation(mech))
+        mech.close()
         print(json.dumps(rows[-1]), flush=True)
     return rows
+
+
+def _factorisation(mech) -> dict:
+    """The static reference's linear algebra on its current Hessian (free block): the factorisation with
+    its settings (adapters.mechanics.reference.SPLU_OPTIONS) against SuperLU's default column ordering
+    (wall, non-zeros of L + U), and one solve with the factors."""
+    import scipy.sparse.linalg as spla
+    from adapters.mechanics.reference import SPLU_OPTIONS
+    K = mech.free_block(mech.torn, mech.gap(mech.q) < 0).tocsc()
+    out = {"free_dofs": int(K.shape[0])}
+    for label, opts in (("", SPLU_OPTIONS), ("_default_ordering", {})):
+        t = time.perf_counter()
+        lu = spla.splu(K, **opts)
+        out[f"factor_s{label}"] = time.perf_counter() - t
+        out[f"lu_nnz{label}"] = int(lu.L.nnz + lu.U.nnz)
+        if not label:
+            rhs = np.ones(K.shape[0])
+            t = time.perf_counter()
+            lu.solve(rhs)
+            out["solve_ms"] = 1e3 * (time.perf_counter() - t)
+    return out
 
 
 def _bench_model(model, sizes, steps, extra=()):

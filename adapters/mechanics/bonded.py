@@ -135,6 +135,9 @@ def build_units(mechanics, material, box, ms, n_sub: int):
     the bonds and their (k_n, k_s, A_perp)."""
     t = ms.tess
     box = np.asarray(box, float)
+    why = cubic_lattice_error(box, t.grain_volume.mean(), n_sub)    # before anything is built on the lattice
+    if why:
+        raise ValueError(f"geometry.box = {box.tolist()}: {why}")
     n, s = lattice_cells(box, t.grain_volume.mean(), n_sub)
     idx = np.stack(np.meshgrid(*[np.arange(k) for k in n], indexing="ij"), axis=-1).reshape(-1, 3)
     pos = (idx + 0.5) * s
@@ -147,9 +150,6 @@ def build_units(mechanics, material, box, ms, n_sub: int):
     for c, f in enumerate(inner):
         a, b = t.facet_grains[f]
         key[(min(a, b), max(a, b))] = c
-    why = cubic_lattice_error(box, t.grain_volume.mean(), n_sub)
-    if why:
-        raise ValueError(f"geometry.box = {box.tolist()}: {why}")
     bonds, bond_k, dil, lam_d = grain_lattice(idx, grain, float(s.mean()), material.E, material.nu, material.m)
     pairs, pair_ch = [], []
     for off in OFFSETS:

@@ -48,7 +48,10 @@ from .base import MechanicsSolver, MechScene, MechState, NoEquilibrium
 from .ludwik import relaxed_overlap
 
 
-FACTORS_KEPT = 4    # LU factors the reference mechanics keeps (~66 MB each at 100 bonded grains, 5.5e6 non-zeros)
+FACTORS_KEPT = 4    # LU factors the reference mechanics keeps (their non-zeros at 100 bonded grains: make bench)
+# SuperLU's settings for the Hessian's free block: minimum degree ordering of K + K^T in symmetric mode
+# (against the default column ordering: `python -m benchmarks mechanics`, factor_s / lu_nnz)
+SPLU_OPTIONS = {"permc_spec": "MMD_AT_PLUS_A", "options": {"SymmetricMode": True}}
 
 
 LOW_RANK_MAX = 200  # largest rank of a change from the factorised Hessian solved by the low-rank update
@@ -316,8 +319,8 @@ class ReferenceMechanics(MechanicsSolver):
 
     def solve(self, torn, active, base, rhs) -> np.ndarray:
         """The Newton step: K x = rhs on the free block of the Hessian K for the torn and active-contact
-        sets. Factorising K (:meth:`factor`) costs 0.6-0.9 s at 100 bonded grains (7448 free degrees of
-        freedom), a solve with the factors 6 ms. The sets differ from the ``base`` ones (the start state's
+        sets. Factorising K (:meth:`factor`) costs far more than a solve with the factors (at 100 bonded
+        grains: `python -m benchmarks mechanics`, factor_s against solve_ms). The sets differ from the ``base`` ones (the start state's
         of the increment, the same for all its coupling iterations and halvings) by a few contacts that
         closed or opened and channels torn since: K = K_0 + U D U^T, U the columns B_n,c^T of those
         contacts (D = +-k_n) and the three rows of B_s,c^T of those channels (D = -k_s), so the step is
@@ -372,15 +375,14 @@ class ReferenceMechanics(MechanicsSolver):
 
     def factor(self, torn, active):
         """Sparse LU factors of the free block of the Hessian for the torn and active-contact sets (SuperLU,
-        minimum degree ordering of K + K^T, symmetric mode: 0.59 s against 1.04 s with the default column
-        ordering, and 5.5e6 against 8.4e6 non-zeros, at 100 bonded grains). The last ``FACTORS_KEPT`` are
+        :data:`SPLU_OPTIONS`). The last ``FACTORS_KEPT`` are
         kept, keyed by the two sets (dropped when the half-widths change the shear stiffnesses): the
         coupling iterations and halvings of an increment start from the same state."""
         key = (torn.tobytes(), active.tobytes())
         lu = self._factors.pop(key, None)
         if lu is None:
             K = self.free_block(torn, active).tocsc()
-            lu = spla.splu(K, permc_spec="MMD_AT_PLUS_A", options={"SymmetricMode": True})
+            lu = spla.splu(K, **SPLU_OPTIONS)
         self._factors[key] = lu                       # most recently used last
         while len(self._factors) > FACTORS_KEPT:
             self._factors.pop(next(iter(self._factors)))

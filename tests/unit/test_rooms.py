@@ -77,3 +77,9 @@ def test_the_yade_server_takes_from_the_project_only_what_its_row_names():
     for name in ("ludwik", "masses"):
         assert imports(ROOT / "adapters" / "mechanics" / f"{name}.py") <= {"__future__", "__future__.annotations",
                                                                             "numpy"}, name
+
+
+def test_the_case_loader_takes_from_the_adapters_only_what_its_row_names():
+    found = {m for m in imports(ROOT / "workflow" / "config.py") if m.startswith("adapters")}
+    allowed = ("adapters.network", "adapters.mechanics.bonded")
+    assert all(m.startswith(allowed) for m in found), sorted(found)
