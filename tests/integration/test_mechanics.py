@@ -117,21 +117,14 @@ def test_bonded_curve_converges_to_the_static_answer_as_the_time_step_is_halved(
     assert err[2].max() < 0.03
 
 
-def test_yade_runs_on_one_thread_however_the_run_was_started():
+def test_yade_runs_on_one_thread_however_the_run_was_started(monkeypatch):
     # OpenMP sums YADE's forces in an order that depends on the thread count, and the coupling amplifies the
     # rounding (adapters.process.ONE_THREAD): the server gets one thread even if the caller asked for more
     from adapters.process import ONE_THREAD
-    old = os.environ.get("OMP_NUM_THREADS")
-    os.environ["OMP_NUM_THREADS"] = "2"
-    try:
-        with yade(two_grains()) as mech:
-            env = dict(e.split("=", 1) for e in
-                       open(f"/proc/{mech.proc.proc.pid}/environ").read().split("\0") if "=" in e)
-    finally:
-        if old is None:
-            del os.environ["OMP_NUM_THREADS"]
-        else:
-            os.environ["OMP_NUM_THREADS"] = old
+    monkeypatch.setenv("OMP_NUM_THREADS", "2")
+    with yade(two_grains()) as mech:
+        env = dict(e.split("=", 1) for e in
+                   open(f"/proc/{mech.proc.proc.pid}/environ").read().split("\0") if "=" in e)
     assert {k: env.get(k) for k in ONE_THREAD} == ONE_THREAD
 
 
